@@ -1,0 +1,199 @@
+"""Exogenous disturbances v1, v2, v3: specification, validation and evaluation.
+
+Every signal is held constant over a communication step (zero-order hold at
+the step's left end), so the numpy engine, the ExogenousSource FMU and the
+master see the same numbers. One signal per disturbance (v1, v2, v3); a
+scalar parameter applies to every component, a list gives one per component.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .checks import as_increasing, as_matrix, as_positive, as_vector
+from .errors import InputError
+from .streams import DISTURBANCE, path_generator
+
+KINDS = {
+    "zero": {},
+    "constant": {"value": None},
+    "sine": {"amplitude": None, "frequency": None, "phase": 0.0, "offset": 0.0},
+    "step": {"amplitude": None, "time": None, "initial": 0.0},
+    "square": {"amplitude": None, "period": None, "duty": 0.5, "offset": 0.0},
+    "noise": {"intensity": None, "bandwidth": None},
+    "table": {"file": "", "times": [], "values": []},
+    "worst-case": {},
+}
+"""Each kind with its parameters; ``None`` marks a required one."""
+
+SIGNALS = ("v1", "v2", "v3")
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One disturbance signal of ``size`` components.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`KINDS`.
+    size : int
+    params : dict
+        Validated parameters; vector parameters have ``size`` entries.
+    name : str
+        ``"v1"``, ``"v2"`` or ``"v3"`` (picks the noise stream).
+    """
+
+    kind: str
+    size: int
+    params: dict = field(default_factory=dict)
+    name: str = "v1"
+
+    @property
+    def is_feedback(self) -> bool:
+        """True for the worst-case disturbance, which depends on the state, not on time."""
+        return self.kind == "worst-case"
+
+    @property
+    def is_random(self) -> bool:
+        return self.kind == "noise"
+
+    def values(self, times: np.ndarray, *, seed: int = 0, path: int = 0) -> np.ndarray:
+        """Values at the left ends ``times`` of the communication steps, shape (len(times), size).
+
+        The worst-case disturbance has no open-loop values and gives zeros;
+        the control law supplies it as a feedback.
+        """
+        times = np.asarray(times, dtype=float)
+        p = self.params
+        if self.kind in ("zero", "worst-case"):
+            return np.zeros((times.size, self.size))
+        if self.kind == "constant":
+            return np.broadcast_to(p["value"], (times.size, self.size)).copy()
+        t = times[:, None]
+        if self.kind == "sine":
+            return p["offset"] + p["amplitude"] * np.sin(2 * np.pi * p["frequency"] * t + p["phase"])
+        if self.kind == "step":
+            return np.where(t >= p["time"], p["amplitude"], p["initial"])
+        if self.kind == "square":
+            phase = np.mod(t / p["period"], 1.0)
+            return p["offset"] + np.where(phase < p["duty"], p["amplitude"], -p["amplitude"])
+        if self.kind == "table":
+            return np.column_stack([np.interp(times, p["times"], column) for column in p["values"].T])
+        return self._noise(times, seed, path)
+
+    def _noise(self, times: np.ndarray, seed: int, path: int) -> np.ndarray:
+        # band-limited noise: an Ornstein–Uhlenbeck process with corner 2π·bandwidth and stationary
+        # standard deviation `intensity`, sampled exactly on the grid (starts in its stationary law)
+        p = self.params
+        generator = path_generator(seed, DISTURBANCE[self.name], path)
+        normals = generator.standard_normal((times.size, self.size))
+        corner = 2 * np.pi * p["bandwidth"]
+        out = np.empty((times.size, self.size))
+        state = p["intensity"] * normals[0]
+        out[0] = state
+        for k in range(1, times.size):
+            decay = np.exp(-corner * (times[k] - times[k - 1]))
+            state = decay * state + p["intensity"] * np.sqrt(1 - decay ** 2) * normals[k]
+            out[k] = state
+        return out
+
+
+def _component_vector(field_name: str, value, size: int) -> np.ndarray:
+    vector = as_vector(field_name, value)
+    if vector.size == 1:
+        return np.full(size, vector[0])
+    if vector.size != size:
+        raise InputError(field_name, f"expected one value or {size} values (one per component), got {vector.size}")
+    return vector
+
+
+def _read_table(field_name: str, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        with open(path, newline="") as handle:
+            rows = [row for row in csv.reader(handle) if row and not row[0].lstrip().startswith("#")]
+    except OSError as exc:
+        raise InputError(field_name, f"cannot read table {str(path)!r}: {exc.strerror}") from None
+    try:
+        float(rows[0][0])
+    except (ValueError, IndexError):
+        rows = rows[1:]  # a header line
+    data = as_matrix(field_name, [[float(cell) for cell in row] for row in rows]) if rows else None
+    if data is None or data.shape[1] < 2:
+        raise InputError(field_name, "a table needs a time column and at least one value column")
+    return data[:, 0], data[:, 1:]
+
+
+def parse_signal(name: str, spec, size: int, base: Path | None = None) -> Signal:
+    """Validate one disturbance specification (a TOML table) for ``size`` components.
+
+    Parameters
+    ----------
+    name : {"v1", "v2", "v3"}
+    spec : dict or str
+        ``{"kind": ..., parameters...}``; a bare string is a kind without parameters.
+    size : int
+        Number of components of the signal.
+    base : Path, optional
+        Folder that a table's relative ``file`` is read from.
+    """
+    prefix = f"disturbances.{name}"
+    spec = {"kind": spec} if isinstance(spec, str) else dict(spec or {"kind": "zero"})
+    kind = spec.pop("kind", None)
+    if kind not in KINDS:
+        raise InputError(f"{prefix}.kind", f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
+    allowed = KINDS[kind]
+    unknown = set(spec) - set(allowed)
+    if unknown:
+        raise InputError(f"{prefix}.{sorted(unknown)[0]}", f"is not a parameter of kind {kind!r} "
+                                                           f"(parameters: {', '.join(allowed) or 'none'})")
+    params = {}
+    for key, default in allowed.items():
+        if key not in spec and default is None:
+            raise InputError(f"{prefix}.{key}", f"is required for kind {kind!r}")
+        params[key] = spec.get(key, default)
+    where = lambda key: f"{prefix}.{key}"  # noqa: E731
+    if kind == "table":
+        if params["file"]:
+            times, values = _read_table(where("file"), Path(base or ".") / params["file"])
+        else:
+            times, values = params["times"], params["values"]
+            values = as_matrix(where("values"), values)
+            if values.shape[0] != np.size(times):
+                values = values.T
+        times = as_increasing(where("times"), times)
+        values = as_matrix(where("values"), values, (times.size, None))
+        if values.shape[1] != size:
+            raise InputError(where("values"), f"the table has {values.shape[1]} value columns for {size} components")
+        return Signal(kind, size, {"times": times, "values": values}, name)
+    for key in params:
+        if key in ("frequency", "period", "bandwidth"):
+            params[key] = _component_vector(where(key), params[key], size)
+            for value in params[key]:
+                as_positive(where(key), value)
+        elif key == "intensity":
+            params[key] = _component_vector(where(key), params[key], size)
+            for value in params[key]:
+                as_positive(where(key), value, allow_zero=True)
+        elif key == "duty":
+            duty = as_positive(where(key), params[key])
+            if duty >= 1:
+                raise InputError(where(key), f"must lie in (0, 1), got {duty}")
+            params[key] = duty
+        elif key == "time":
+            params[key] = float(as_vector(where(key), params[key], 1)[0])
+        else:
+            params[key] = _component_vector(where(key), params[key], size)
+    return Signal(kind, size, params, name)
+
+
+def signal_to_spec(signal: Signal) -> dict:
+    """The TOML-ready specification of a signal (inverse of :func:`parse_signal`)."""
+    spec = {"kind": signal.kind}
+    for key, value in signal.params.items():
+        spec[key] = np.asarray(value).tolist() if isinstance(value, np.ndarray) else value
+    return spec

@@ -1,0 +1,156 @@
+"""Bad input: one library exception type, naming the field and the reason. One test per case."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from fmu_hinf.design import design_scenario
+from fmu_hinf.errors import InputError
+from fmu_hinf.scenario import load_scenario, scenario_from_dict
+
+
+@pytest.fixture(scope="module")
+def base():
+    return load_scenario("example2").to_dict()
+
+
+def build(base, path, value):
+    data = copy.deepcopy(base)
+    target = data
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    return scenario_from_dict(data)
+
+
+def expect(base, path, value, field, reason):
+    with pytest.raises(InputError, match=reason) as info:
+        build(base, path, value)
+    assert info.value.field == field
+    assert str(info.value).startswith(field + ":")
+
+
+def test_round_trip_of_the_plain_data_form(base):
+    scenario = scenario_from_dict(copy.deepcopy(base))
+    assert scenario.to_dict() == base
+
+
+def test_wrong_shape(base):
+    expect(base, ("plant", "B"), [[1.0, 0.0, 0.0]], "plant.B", r"expected shape \(3, any\), got \(1, 3\)")
+
+
+def test_not_square(base):
+    expect(base, ("plant", "A"), [[1.0, 2.0]], "plant.A", "square")
+
+
+def test_nan_entry(base):
+    A = copy.deepcopy(base["plant"]["A"])
+    A[1][2] = float("nan")
+    expect(base, ("plant", "A"), A, "plant.A", "NaN or infinite")
+
+
+def test_infinite_entry(base):
+    expect(base, ("plant", "x0"), [3.0, float("inf"), 1.0], "plant.x0", "NaN or infinite")
+
+
+def test_non_symmetric_R(base):
+    expect(base, ("weights", "R"), [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "weights.R", "symmetric")
+
+
+def test_R_not_positive_definite(base):
+    expect(base, ("weights", "R"), np.diag([1.0, 0.0, 1.0]).tolist(), "weights.R", "positive definite")
+
+
+def test_Q_not_positive_semidefinite(base):
+    expect(base, ("weights", "Q"), np.diag([1.0, -0.1, 1.0]).tolist(), "weights.Q", "positive semidefinite")
+
+
+def test_fewer_samples_than_states(base):
+    data = copy.deepcopy(base)
+    data["observation"] = {"times": [0.0, 0.05, 0.1], "Xr": [row[:3] for row in base["observation"]["Xr"]]}
+    with pytest.raises(InputError, match=r"N = 2 difference samples for n = 3 states") as info:
+        scenario_from_dict(data)
+    assert info.value.field == "observation.Xr"
+
+
+def test_non_increasing_times(base):
+    times = list(base["observation"]["times"])
+    times[5] = times[4]
+    expect(base, ("observation", "times"), times, "observation.times", "strictly increasing")
+
+
+def test_rho_not_positive(base):
+    expect(base, ("rho",), 0.0, "rho", "must be > 0")
+    expect(base, ("rho",), -1.0, "rho", "must be > 0")
+
+
+def test_infeasible_rho_names_the_smallest_feasible_one():
+    with pytest.raises(InputError, match=r"smallest feasible ρ is 0\.22829\d") as info:
+        design_scenario("example2", rho=0.2)
+    assert info.value.field == "rho"
+
+
+def test_stage_times_out_of_order(base):
+    expect(base, ("stages", "T1"), 0.5, "stages.T1", "later than tN")
+    expect(base, ("stages", "Tf"), 2.0, "stages.Tf", "later than T1")
+
+
+def test_unknown_disturbance_kind(base):
+    expect(base, ("disturbances", "v1"), {"kind": "chirp"}, "disturbances.v1.kind", "unknown kind")
+
+
+def test_missing_disturbance_parameter(base):
+    expect(base, ("disturbances", "v2"), {"kind": "sine", "amplitude": 1.0}, "disturbances.v2.frequency",
+           "required")
+
+
+def test_worst_case_must_be_chosen_for_all_signals(base):
+    expect(base, ("disturbances", "v1"), {"kind": "worst-case"}, "disturbances.v1", "for all three")
+
+
+def test_unknown_design_option(base):
+    expect(base, ("design", "theorem3"), "largest", "design.theorem3", "unknown value")
+
+
+def test_unknown_scenario_name():
+    with pytest.raises(InputError, match="neither a built-in") as info:
+        load_scenario("example9")
+    assert info.value.field == "scenario"
+
+
+def test_invalid_toml_file(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text("rho = [1, \n")
+    with pytest.raises(InputError, match="not valid TOML") as info:
+        load_scenario(path)
+    assert info.value.field == "scenario"
+
+
+def test_toml_file_round_trip(tmp_path):
+    source = load_scenario("example1").to_dict()
+    lines = []
+
+    def emit(prefix, table):
+        scalars = {key: value for key, value in table.items() if not isinstance(value, dict)}
+        if prefix:
+            lines.append(f"[{prefix}]")
+        for key, value in scalars.items():
+            lines.append(f"{key} = {toml(value)}")
+        for key, value in table.items():
+            if isinstance(value, dict):
+                emit(f"{prefix}.{key}" if prefix else key, value)
+
+    def toml(value):
+        if isinstance(value, bool):
+            return str(value).lower()
+        if isinstance(value, str):
+            return '"' + value + '"'
+        if isinstance(value, list):
+            return "[" + ", ".join(toml(item) for item in value) + "]"
+        return repr(value)
+
+    emit("", source)
+    path = tmp_path / "copy.toml"
+    path.write_text("\n".join(lines))
+    assert load_scenario(path).to_dict() == {**source, "name": "example1"}
