@@ -1,0 +1,55 @@
+"""`fmu-hinf design`: the table, the JSON object, and errors as one line."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import EXAMPLES
+from fmu_hinf.cli import main
+
+REQUIRED_KEYS = {"Ar_hat", "inv_XrXrT_N", "inv_XrXrT_N1", "rank", "rho", "rho_min", "P2", "K2", "P3", "K3",
+                 "cert2_max_eig", "cert3_max_eig"}
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_design_json_has_the_keys_and_verified_certificates(name, capsys):
+    assert main(["design", name, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert REQUIRED_KEYS <= set(data)
+    assert data["certificate2"]["passed"] and data["certificate3"]["passed"]
+    assert data["cert2_max_eig"] <= data["certificate2"]["tolerance"]
+    assert data["cert3_max_eig"] <= data["certificate3"]["tolerance"]
+    assert data["rho_min"] < data["rho"]
+    n = len(data["Ar_hat"])
+    assert len(data["P2"]) == 2 * n and len(data["K3"][0]) == n
+
+
+def test_design_table_names_the_parts(capsys):
+    assert main(["design", "example1", "--theorem3", "min-norm"]) == 0
+    out = capsys.readouterr().out
+    for text in ("Âr", "rank(Xr Xr')", "smallest feasible ρ = 0.740278", "K2 =", "K3 =", "H1:", "H2:", "[pass]"):
+        assert text in out
+    assert "already attains" in out
+
+
+def test_design_with_the_lmi_route_and_logm(capsys):
+    assert main(["design", "example1", "--method", "lmi", "--estimator", "logm", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["estimator"] == "logm" and data["method"] == "lmi"
+    assert abs(data["Ar_hat"][0][0] + 1.5789) < 1e-4
+
+
+def test_bad_input_is_one_line_on_stderr_with_status_2(capsys):
+    assert main(["design", "example1", "--rho", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "rho:" in err and "smallest feasible ρ is 0.740278" in err
+    assert "Traceback" not in err
+
+
+def test_console_script_runs_as_a_subprocess():
+    result = subprocess.run([sys.executable, "-m", "fmu_hinf.cli", "design", "example2", "--json"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["certificate3"]["passed"]
