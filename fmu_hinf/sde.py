@@ -1,0 +1,94 @@
+"""Step functions for the plant SDE and the reference ODE (SPEC §7).
+
+One implementation of the physics: the FMUs call these with one state vector,
+the many-path driver with a batch of shape ``(paths, n)``. All inputs are held
+constant over the step (zero-order hold); ``dW`` is the Brownian increment
+over the step (a scalar, or one per path).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from .systems import Plant
+
+SCHEMES = ("milstein", "em")
+
+
+def _per_path(dW):
+    """ΔW as a column so it scales each path's row: scalar stays scalar, (P,) becomes (P, 1)."""
+    dW = np.asarray(dW, dtype=float)
+    return dW[..., None] if dW.ndim else dW
+
+
+def plant_drift(plant: Plant, x, u, v1) -> np.ndarray:
+    """``A x + B u + B1 v1``."""
+    return x @ plant.A.T + u @ plant.B.T + v1 @ plant.B1.T
+
+
+def plant_diffusion(plant: Plant, x, v2) -> np.ndarray:
+    """``g(x) = A1 x + B2 v2``."""
+    return x @ plant.A1.T + v2 @ plant.B2.T
+
+
+def euler_maruyama_step(plant: Plant, x, u, v1, v2, dW, h: float) -> np.ndarray:
+    """``x + (Ax + Bu + B1v1) h + g(x) ΔW`` — strong order 1/2."""
+    return x + plant_drift(plant, x, u, v1) * h + plant_diffusion(plant, x, v2) * _per_path(dW)
+
+
+def milstein_step(plant: Plant, x, u, v1, v2, dW, h: float) -> np.ndarray:
+    """Euler–Maruyama plus ``½ A1 g(x) (ΔW² − h)`` — strong order 1 (scalar noise).
+
+    Notes
+    -----
+    With one Brownian motion the Milstein correction needs no Lévy areas:
+    the derivative of ``g(x) = A1 x + B2 v2`` along g is ``A1 g``.
+    """
+    g = plant_diffusion(plant, x, v2)
+    dW = _per_path(dW)
+    return x + plant_drift(plant, x, u, v1) * h + g * dW + 0.5 * (g @ plant.A1.T) * (dW * dW - h)
+
+
+def plant_step(plant: Plant, x, u, v1, v2, dW, h: float, scheme: str = "milstein") -> np.ndarray:
+    """One step of the chosen scheme (``"milstein"`` or ``"em"``)."""
+    if scheme == "milstein":
+        return milstein_step(plant, x, u, v1, v2, dW, h)
+    if scheme == "em":
+        return euler_maruyama_step(plant, x, u, v1, v2, dW, h)
+    raise ValueError(f"unknown scheme {scheme!r}")
+
+
+@dataclass(frozen=True)
+class ReferenceModel:
+    """``dxr/dt = Ar xr + B3 v3``, stepped exactly for v3 held over the step.
+
+    ``xr⁺ = Φ xr + Γ v3`` with ``Φ = expm(Ar h)``, ``Γ = ∫₀ʰ expm(Ar s) ds B3``,
+    both read off one matrix exponential of ``[[Ar, B3], [0, 0]] h``. The
+    propagators are cached per step size (the grid has at most a few).
+    """
+
+    Ar: np.ndarray
+    B3: np.ndarray
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def propagator(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        key = float(h)
+        if key not in self._cache:
+            n, m = self.B3.shape
+            block = np.zeros((n + m, n + m))
+            block[:n, :n], block[:n, n:] = self.Ar, self.B3
+            exponential = scipy.linalg.expm(block * key)
+            self._cache[key] = (exponential[:n, :n].copy(), exponential[:n, n:].copy())
+        return self._cache[key]
+
+    def step(self, xr, v3, h: float) -> np.ndarray:
+        Phi, Gamma = self.propagator(h)
+        return xr @ Phi.T + v3 @ Gamma.T
+
+
+def replay(times: np.ndarray, samples: np.ndarray, t: float) -> np.ndarray:
+    """The observed reference at time t: the sample itself at a sample time, linear between them."""
+    return np.array([np.interp(t, times, row) for row in samples])
