@@ -162,16 +162,14 @@ class AugmentedSystem:
             raise InputError("weights.Q", "must not be zero (there would be nothing to track)")
         set_("R", as_symmetric("weights.R", self.R, plant.nu, definite="pd"))
         set_("discount", as_positive("design.discount", self.discount, allow_zero=True))
-        nv1, nv2, nv3 = plant.nv1, plant.nv2, self.B3.shape[1]
         zeros = np.zeros
         set_("A", np.block([[plant.A, zeros((n, n))], [zeros((n, n)), self.Ar_hat]])
              - self.discount / 2 * np.eye(2 * n))
         set_("B", np.vstack([plant.B, zeros((n, plant.nu))]))
-        set_("A1", np.block([[plant.A1, zeros((n, n))], [zeros((n, 2 * n))]]))
-        set_("B1", np.block([[plant.B1, zeros((n, nv2)), zeros((n, nv3))],
-                             [zeros((n, nv1)), zeros((n, nv2)), self.B3]]))
-        set_("B2", np.block([[zeros((n, nv1)), plant.B2, zeros((n, nv3))],
-                             [zeros((n, nv1 + nv2 + nv3))]]))
+        A1, B1, B2 = disturbance_blocks(plant, self.B3)
+        set_("A1", A1)
+        set_("B1", B1)
+        set_("B2", B2)
         set_("C", np.hstack([np.eye(n), -np.eye(n)]))
         set_("Q_tilde", self.C.T @ self.Q @ self.C)
 
@@ -210,4 +208,21 @@ class AugmentedSystem:
 
     def worst_case_gain(self, P: np.ndarray, rho: float) -> np.ndarray:
         """``M(P)⁻¹ (B̃1'P + B̃2'PÃ1)``: the worst-case disturbance ``v* = L x̃``."""
-        return self.theorem2().disturbance_gain(P, rho)
+        return worst_case_gain(self.plant, self.B3, P, rho)
+
+
+def disturbance_blocks(plant: Plant, B3: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``Ã1``, ``B̃1``, ``B̃2`` of SPEC §3 — the parts of the augmented system that do not involve Âr."""
+    n, nv1, nv2, nv3 = plant.n, plant.nv1, plant.nv2, B3.shape[1]
+    zeros = np.zeros
+    A1 = np.block([[plant.A1, zeros((n, n))], [zeros((n, 2 * n))]])
+    B1 = np.block([[plant.B1, zeros((n, nv2)), zeros((n, nv3))], [zeros((n, nv1)), zeros((n, nv2)), B3]])
+    B2 = np.block([[zeros((n, nv1)), plant.B2, zeros((n, nv3))], [zeros((n, nv1 + nv2 + nv3))]])
+    return A1, B1, B2
+
+
+def worst_case_gain(plant: Plant, B3, P: np.ndarray, rho: float) -> np.ndarray:
+    """``L = M(P)⁻¹ (B̃1'P + B̃2'PÃ1)`` with ``v* = L x̃``; independent of Âr."""
+    A1, B1, B2 = disturbance_blocks(plant, np.asarray(B3, dtype=float))
+    M = rho ** 2 * np.eye(B1.shape[1]) - B2.T @ P @ B2
+    return np.linalg.solve(M, B1.T @ P + B2.T @ P @ A1)
