@@ -1,0 +1,68 @@
+"""Disturbance signals: each kind evaluates as specified; noise is seeded per path."""
+
+import numpy as np
+import pytest
+
+from fmu_hinf.disturbances import parse_signal
+from fmu_hinf.errors import InputError
+
+TIMES = np.linspace(0.0, 2.0, 201)
+
+
+def test_zero_and_constant():
+    assert np.all(parse_signal("v1", "zero", 2).values(TIMES) == 0)
+    values = parse_signal("v1", {"kind": "constant", "value": [1.0, -2.0]}, 2).values(TIMES)
+    assert values.shape == (201, 2) and np.all(values == [1.0, -2.0])
+
+
+def test_sine():
+    signal = parse_signal("v1", {"kind": "sine", "amplitude": 2.0, "frequency": 0.5, "phase": 0.1, "offset": 1.0}, 1)
+    assert np.allclose(signal.values(TIMES)[:, 0], 1.0 + 2.0 * np.sin(np.pi * TIMES + 0.1))
+
+
+def test_step_switches_at_its_time():
+    values = parse_signal("v2", {"kind": "step", "amplitude": 3.0, "time": 1.0, "initial": -1.0}, 1).values(TIMES)
+    assert np.all(values[TIMES < 1.0] == -1.0) and np.all(values[TIMES >= 1.0] == 3.0)
+
+
+def test_square_has_its_duty_cycle():
+    fine = np.linspace(0.0, 2.0, 200_001)[:-1]
+    values = parse_signal("v3", {"kind": "square", "amplitude": 1.0, "period": 0.5, "duty": 0.25}, 1).values(fine)
+    assert np.mean(values > 0) == pytest.approx(0.25, abs=1e-4)
+    assert set(np.unique(values)) == {-1.0, 1.0}
+
+
+def test_table_from_csv_interpolates_linearly(tmp_path):
+    (tmp_path / "v.csv").write_text("time,a,b\n0,0,10\n1,2,10\n2,2,0\n")
+    signal = parse_signal("v1", {"kind": "table", "file": "v.csv"}, 2, tmp_path)
+    values = signal.values(np.array([0.5, 1.5, 3.0]))
+    assert np.allclose(values, [[1.0, 10.0], [2.0, 5.0], [2.0, 0.0]])
+
+
+def test_table_with_the_wrong_number_of_columns_is_named(tmp_path):
+    (tmp_path / "v.csv").write_text("0,1\n1,2\n")
+    with pytest.raises(InputError) as info:
+        parse_signal("v1", {"kind": "table", "file": "v.csv"}, 2, tmp_path)
+    assert info.value.field == "disturbances.v1.values"
+
+
+def test_band_limited_noise_is_seeded_per_path_and_has_its_intensity():
+    signal = parse_signal("v1", {"kind": "noise", "intensity": 0.5, "bandwidth": 5.0}, 1)
+    times = np.linspace(0, 200, 20001)
+    a = signal.values(times, seed=1, path=3)
+    assert np.array_equal(a, signal.values(times, seed=1, path=3))
+    assert not np.array_equal(a, signal.values(times, seed=1, path=4))
+    assert a.std() == pytest.approx(0.5, rel=0.05)
+    # the correlation time is 1/(2π·bandwidth): samples 0.3 s apart are nearly independent
+    assert abs(np.corrcoef(a[:-30, 0], a[30:, 0])[0, 1]) < 0.1
+
+
+def test_worst_case_has_no_open_loop_values():
+    signal = parse_signal("v1", "worst-case", 2)
+    assert signal.is_feedback and np.all(signal.values(TIMES) == 0)
+
+
+def test_unknown_parameter_is_named():
+    with pytest.raises(InputError) as info:
+        parse_signal("v2", {"kind": "sine", "amplitude": 1, "frequency": 1, "speed": 2}, 1)
+    assert info.value.field == "disturbances.v2.speed"
