@@ -125,6 +125,7 @@ def theorem2_lmi(system: AugmentedSystem, rho: float | None = None, *, margin: f
         boundary and its certificate is marginal).
     margin : float
         ε relative to ‖Q̃‖₂ added to Q̃, so that ``H1(P) ≤ −εI``.
+        Every route scales ε by ‖Q‖₂ of the inequality it solves.
     solvers : sequence of str
         cvxpy solver names, tried in order.
     precondition : bool
@@ -201,7 +202,7 @@ def theorem3_fixed_gain_lmi(system: AugmentedSystem, K3, rho: float | None = Non
     cp = _cvxpy()
     K3 = np.asarray(K3, dtype=float)
     m = system.A.shape[0]
-    epsilon = margin * float(np.linalg.norm(system.Q_tilde, 2))
+    epsilon = margin * float(np.linalg.norm(system.theorem3(K3, effort=effort).Q, 2))
     P = cp.Variable((m, m), symmetric=True)
     gamma = cp.Variable() if rho is None else rho ** 2
     constraints = [P >> 0, _theorem3_block(system, P, K3, gamma, epsilon, effort) << 0]
@@ -288,7 +289,7 @@ def theorem3_slack_lmi(system: AugmentedSystem, K3, rho: float | None, *, effort
                                                    solvers=solvers).rho
     K3 = np.asarray(K3, dtype=float)
     m = system.A.shape[0]
-    epsilon = margin * float(np.linalg.norm(system.Q_tilde, 2))
+    epsilon = margin * float(np.linalg.norm(system.theorem3(K3, effort=effort).Q, 2))
     P = cp.Variable((m, m), symmetric=True)
     slack = cp.Variable()
     block = _theorem3_block(system, P, K3, rho ** 2, epsilon, effort)

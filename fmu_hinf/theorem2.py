@@ -29,6 +29,8 @@ class Theorem2Design:
     method : str
     detail : str
         Newton steps (Riccati route) or solver and status (LMI route).
+    epsilon : float
+        The design margin: ``H1(P2) ≤ −εI`` (``= −εI`` on the Riccati route).
     """
 
     P2: np.ndarray
@@ -37,6 +39,7 @@ class Theorem2Design:
     certificate: Certificate
     method: str
     detail: str
+    epsilon: float
 
 
 def check_reference_hurwitz(system: AugmentedSystem) -> None:
@@ -129,4 +132,5 @@ def synthesize_theorem2(system: AugmentedSystem, rho: float, *, method: str = "r
         P, detail = solution.P, f"{solution.iterations} Newton steps, residual {solution.residual:.1e}"
     certificate = require_passed(certify_theorem2(system, P, rho), "P2")
     K2 = system.theorem2().control_gain(P)
-    return Theorem2Design(P, K2, float(rho), certificate, method, detail)
+    epsilon = margin * float(np.linalg.norm(system.Q_tilde, 2))
+    return Theorem2Design(P, K2, float(rho), certificate, method, detail, epsilon)

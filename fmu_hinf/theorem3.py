@@ -71,6 +71,9 @@ class Theorem3Design:
         Oracle calls (Riccati route) or LMI solves (LMI route) spent.
     note : str
         What the design found, in words.
+    epsilon : float
+        The design margin: ``H2(P3) ≤ −εI`` for the inequality of the
+        objective (effort-weighted for ``"effort"``), ε = margin·‖Q‖₂ of it.
     """
 
     K3: np.ndarray
@@ -83,6 +86,7 @@ class Theorem3Design:
     method: str
     evaluations: int
     note: str
+    epsilon: float
 
 
 class _RiccatiOracle:
@@ -335,5 +339,6 @@ def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str =
                                 f"gain found attains ρ = {rho_K3:.6g}")
     P3 = fixed_gain_lyapunov(system, K3, rho, effort=effort, method=method, margin=margin)
     certificate = certify_theorem3(system, P3, K3, rho)
+    epsilon = margin * float(np.linalg.norm(system.theorem3(K3, effort=effort).Q, 2))
     return Theorem3Design(K3, P3, float(rho), float(rho_K3), float(rho_open_loop), certificate, objective, method,
-                          oracle.calls + lmi_solves, note)
+                          oracle.calls + lmi_solves, note, epsilon)
