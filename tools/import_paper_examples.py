@@ -13,24 +13,16 @@ import json
 import sys
 from pathlib import Path
 
+SMALL_DISTURBANCES = {
+    "v1": {"kind": "sine", "amplitude": 0.2, "frequency": 0.5},
+    "v2": {"kind": "square", "amplitude": 0.1, "period": 2.0},
+    "v3": {"kind": "sine", "amplitude": 0.05, "frequency": 0.25},
+}
+
 CHOICES = {
     # tN is the last observation time (N·Δt); T1 = tN + 2 and Tf = tN + 5 as SPEC §8 suggests.
-    "example1": {
-        "T1": 3.0, "Tf": 6.0, "h": 0.01,
-        "disturbances": {
-            "v1": {"kind": "sine", "amplitude": 0.2, "frequency": 0.5},
-            "v2": {"kind": "square", "amplitude": 0.1, "period": 2.0},
-            "v3": {"kind": "sine", "amplitude": 0.05, "frequency": 0.25},
-        },
-    },
-    "example2": {
-        "T1": 3.0, "Tf": 6.0, "h": 0.01,
-        "disturbances": {
-            "v1": {"kind": "sine", "amplitude": 0.2, "frequency": 0.5},
-            "v2": {"kind": "square", "amplitude": 0.1, "period": 2.0},
-            "v3": {"kind": "sine", "amplitude": 0.05, "frequency": 0.25},
-        },
-    },
+    "example1": {"T1": 3.0, "Tf": 6.0, "h": 0.01, "disturbances": SMALL_DISTURBANCES},
+    "example2": {"T1": 3.0, "Tf": 6.0, "h": 0.01, "disturbances": SMALL_DISTURBANCES},
     "example3": {
         # torques: B1 = B2 = B3 = [0; M⁻¹] has entries ≈ 0.1, so these amplitudes are forces of order 1
         "T1": 3.5, "Tf": 6.5, "h": 0.01,

@@ -1,0 +1,131 @@
+"""Engine benchmark: path-steps per second on Example 3, from one run.
+
+    python tools/bench_engine.py [--paths 100000] [--loop-paths 40] [--json]
+
+Compares, on the same closed loop and the same Brownian increments:
+  * the vectorised driver with the compiled (numba) kernel — end to end, and
+    the kernel alone (increments already drawn);
+  * the vectorised numpy driver (the reference implementation);
+  * a straightforward per-path Python loop over the same step functions;
+  * sdeint (itoEuler, handed our increments), if it is installed;
+and reports the cost of drawing the increments themselves (one numpy
+Generator per path, derived from the run's SeedSequence — the reproducibility
+contract). Nothing here is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import warnings
+
+import numpy as np
+
+from fmu_hinf.control import Gains
+from fmu_hinf.design import design_scenario
+from fmu_hinf.engine import common_reference, communication_grid, exogenous_inputs, simulate
+from fmu_hinf.montecarlo import _kernel_block, run_monte_carlo
+from fmu_hinf.scenario import load_scenario
+
+
+def rate(path_steps: float, seconds: float) -> float:
+    return path_steps / seconds
+
+
+def measure(paths: int, loop_paths: int) -> dict:
+    scenario = load_scenario("example3")
+    design = design_scenario(scenario)
+    times = communication_grid(scenario)
+    steps = times.size - 1
+    report = {"scenario": "example3", "steps": steps, "paths": paths}
+
+    run_monte_carlo(scenario, 256, design=design, engine="numba")  # compile once, outside the timing
+    started = time.perf_counter()
+    run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000))
+    report["kernel_end_to_end"] = rate(paths * steps, time.perf_counter() - started)
+
+    started = time.perf_counter()
+    inputs = exogenous_inputs(scenario, times, paths)
+    report["increments_only"] = rate(paths * steps, time.perf_counter() - started)
+    xr = common_reference(scenario, times, inputs)
+    for second_moments in (True, False):
+        started = time.perf_counter()
+        _kernel_block(scenario, design, times, xr, inputs, scenario.scheme, second_moments)
+        key = "kernel_only" + ("" if second_moments else "_without_second_moments")
+        report[key] = rate(paths * steps, time.perf_counter() - started)
+
+    numpy_paths = min(paths, 20_000)
+    started = time.perf_counter()
+    run_monte_carlo(scenario, numpy_paths, design=design, engine="numpy", chunk=numpy_paths)
+    report["numpy_vectorised"] = rate(numpy_paths * steps, time.perf_counter() - started)
+
+    gains = Gains(design.K2, design.K3, design.P2, design.P3)
+    started = time.perf_counter()
+    for path in range(loop_paths):
+        simulate(scenario, 1, first_path=path, gains=gains)
+    report["per_path_loop"] = rate(loop_paths * steps, time.perf_counter() - started)
+
+    try:
+        report["sdeint"] = rate(loop_paths * steps, sdeint_loop(scenario, design, times, loop_paths))
+    except ImportError:
+        report["sdeint"] = None
+    return report
+
+
+def sdeint_loop(scenario, design, times, paths: int) -> float:
+    """sdeint's itoEuler on the same three-stage loop (the reference as an ODE, no replay)."""
+    import sdeint
+
+    plant, n = scenario.plant, scenario.n
+    C = np.hstack([np.eye(n), -np.eye(n)])
+    A = np.block([[plant.A, np.zeros((n, n))], [np.zeros((n, n)), scenario.Ar_true]])
+    B = np.vstack([plant.B, np.zeros((n, plant.nu))])
+    N = np.block([[plant.A1, np.zeros((n, n))], [np.zeros((n, 2 * n))]])
+    tN, T1 = scenario.tN, scenario.T1
+
+    def drift(y, t):
+        gain = 0 if t < tN else (design.K2 if t < T1 else design.K3 @ C)
+        return A @ y + (B @ (gain @ y) if t >= tN else 0)
+
+    def diffusion(y, t):
+        return (N @ y)[:, None]
+
+    y0 = np.r_[plant.x0, scenario.xr0]
+    started = time.perf_counter()
+    for path in range(paths):
+        dW = exogenous_inputs(scenario, times, 1, first_path=path).dW.T
+        sdeint.itoEuler(drift, diffusion, y0, times, dW=dW)
+    return time.perf_counter() - started
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--paths", type=int, default=100_000)
+    parser.add_argument("--loop-paths", type=int, default=40)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore", module="cvxpy")
+    report = measure(args.paths, args.loop_paths)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return
+    loop = report["per_path_loop"]
+    print(f"Example 3: {report['steps']} steps, {report['paths']} paths (path-steps per second; × = per-path loop)")
+    rows = [("compiled kernel, end to end (increments drawn too)", "kernel_end_to_end"),
+            ("compiled kernel alone", "kernel_only"),
+            ("compiled kernel alone, no per-step second moments", "kernel_only_without_second_moments"),
+            ("numpy vectorised driver (reference)", "numpy_vectorised"),
+            ("per-path Python loop, same step functions", "per_path_loop"),
+            ("sdeint itoEuler, per path", "sdeint"),
+            ("drawing the increments only (numpy Generator per path)", "increments_only")]
+    for label, key in rows:
+        value = report[key]
+        if value is None:
+            print(f"  {label:58s} not installed")
+        else:
+            print(f"  {label:58s} {value:10.3g}   {value / loop:8.0f}×")
+
+
+if __name__ == "__main__":
+    main()
