@@ -147,19 +147,23 @@ class HybridController:
 
     # -- what happens at the sample times and at tN --------------------------------------
     def _observe(self, t: float, xr: np.ndarray) -> None:
-        recorded = len(self.memory.sample_times)
+        memory = self.memory
+        if xr.ndim > 1:
+            if np.ptp(xr, axis=0).max() > 0:
+                raise InputError("reference", "the paths observe different references in stage 1; the many-path "
+                                              "driver designs once for all paths (use replay or a deterministic v3)")
+            xr = xr[0]
+        if memory.sample_times and t == memory.sample_times[-1] and memory.K2 is None:
+            # evaluated again at the same time (newer inputs): the newer value is the observation
+            memory.samples[-1] = xr.copy()
+            return
+        recorded = len(memory.sample_times)
         if recorded >= self.observation_times.size:
             return
         due = self.observation_times[recorded]
         if t >= due - TIME_TOLERANCE * max(1.0, abs(due)):
-            if xr.ndim > 1:
-                if np.ptp(xr, axis=0).max() > 0:
-                    raise InputError("reference", "the paths observe different references in stage 1; "
-                                                  "the many-path driver designs once for all paths (use replay or "
-                                                  "a deterministic v3)")
-                xr = xr[0]
-            self.memory.sample_times.append(float(t))
-            self.memory.samples.append(xr.copy())
+            memory.sample_times.append(float(t))
+            memory.samples.append(xr.copy())
 
     def _design(self) -> None:
         memory = self.memory

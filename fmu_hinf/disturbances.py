@@ -84,23 +84,48 @@ class Signal:
             return p["offset"] + np.where(phase < p["duty"], p["amplitude"], -p["amplitude"])
         if self.kind == "table":
             return np.column_stack([np.interp(times, p["times"], column) for column in p["values"].T])
-        return self._noise(times, seed, path)
+        stream = SignalStream(self, seed, path)
+        return np.array([stream.value(t) for t in times]).reshape(times.size, self.size)
 
-    def _noise(self, times: np.ndarray, seed: int, path: int) -> np.ndarray:
-        # band-limited noise: an Ornstein–Uhlenbeck process with corner 2π·bandwidth and stationary
-        # standard deviation `intensity`, sampled exactly on the grid (starts in its stationary law)
-        p = self.params
-        generator = path_generator(seed, DISTURBANCE[self.name], path)
-        normals = generator.standard_normal((times.size, self.size))
-        corner = 2 * np.pi * p["bandwidth"]
-        out = np.empty((times.size, self.size))
-        state = p["intensity"] * normals[0]
-        out[0] = state
-        for k in range(1, times.size):
-            decay = np.exp(-corner * (times[k] - times[k - 1]))
-            state = decay * state + p["intensity"] * np.sqrt(1 - decay ** 2) * normals[k]
-            out[k] = state
-        return out
+
+class SignalStream:
+    """A signal evaluated one communication point at a time, with state to save and restore.
+
+    Deterministic kinds are functions of time. Band-limited noise is an
+    Ornstein–Uhlenbeck process with corner 2π·bandwidth and stationary standard
+    deviation ``intensity``, started in its stationary law and advanced exactly
+    between the times asked for; its normals come from the stream
+    ``(seed, v-signal, path)`` (:mod:`fmu_hinf.streams`), one row per time.
+    """
+
+    def __init__(self, signal: Signal, seed: int = 0, path: int = 0):
+        self.signal = signal
+        self.generator = path_generator(seed, DISTURBANCE[signal.name], path) if signal.is_random else None
+        self.state = None
+        self.last_time = None
+
+    def value(self, t: float) -> np.ndarray:
+        if not self.signal.is_random:
+            return self.signal.values(np.array([t]))[0]
+        p = self.signal.params
+        normals = self.generator.standard_normal(self.signal.size)
+        if self.state is None:
+            self.state = p["intensity"] * normals
+        else:
+            decay = np.exp(-2 * np.pi * p["bandwidth"] * (t - self.last_time))
+            self.state = decay * self.state + p["intensity"] * np.sqrt(1 - decay ** 2) * normals
+        self.last_time = float(t)
+        return self.state.copy()
+
+    def to_json(self) -> dict:
+        return {"generator": None if self.generator is None else self.generator.bit_generator.state,
+                "state": None if self.state is None else self.state.tolist(), "last_time": self.last_time}
+
+    def restore(self, data: dict) -> None:
+        if self.generator is not None:
+            self.generator.bit_generator.state = data["generator"]
+        self.state = None if data["state"] is None else np.array(data["state"], dtype=float)
+        self.last_time = data["last_time"]
 
 
 def _component_vector(field_name: str, value, size: int) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from .control import Gains, HybridController, stage_at
 from .disturbances import SIGNALS
 from .scenario import Scenario, load_scenario
-from .sde import ReferenceModel, plant_step, replay
+from .sde import ReferenceModel, plant_step, reference_next
 from .streams import brownian_increments
 
 
@@ -166,10 +166,9 @@ def integrate(scenario: Scenario, controller: HybridController, times: np.ndarra
 
 
 def advance_reference(scenario: Scenario, reference: ReferenceModel, times: np.ndarray, k: int, xr, v3):
-    """xr at ``times[k+1]``: the replayed samples up to tN (with replay), else one exact step."""
-    if scenario.replay and times[k + 1] <= scenario.tN:
-        return np.broadcast_to(replay(scenario.times, scenario.Xr, times[k + 1]), np.shape(xr)).copy()
-    return reference.step(xr, v3, times[k + 1] - times[k])
+    """xr at ``times[k+1]`` (see :func:`fmu_hinf.sde.reference_next`)."""
+    observation = (scenario.times, scenario.Xr) if scenario.replay else None
+    return reference_next(reference, xr, v3, times[k + 1] - times[k], times[k + 1], observation)
 
 
 def common_reference(scenario: Scenario, times: np.ndarray, inputs: Inputs) -> np.ndarray:

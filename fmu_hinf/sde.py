@@ -92,3 +92,14 @@ class ReferenceModel:
 def replay(times: np.ndarray, samples: np.ndarray, t: float) -> np.ndarray:
     """The observed reference at time t: the sample itself at a sample time, linear between them."""
     return np.array([np.interp(t, times, row) for row in samples])
+
+
+def reference_next(model: ReferenceModel, xr, v3, h: float, t_next: float, observation=None) -> np.ndarray:
+    """xr at ``t_next = t + h``: the replayed samples up to the last sample time, else one exact step.
+
+    ``observation`` is ``(times, samples)`` when the reference replays its
+    observations (stage 1), ``None`` when it follows its model throughout.
+    """
+    if observation is not None and t_next <= observation[0][-1]:
+        return np.broadcast_to(replay(*observation, t_next), np.shape(xr)).copy()
+    return model.step(xr, v3, h)
