@@ -1,0 +1,255 @@
+"""The base of every fmu-hinf FMU slave: a guarded pythonfmu ``Fmi2Slave``.
+
+Layer 2 support (DESIGN.md): the slave classes in ``fmus/`` derive from
+:class:`GuardedSlave`, which
+
+* registers each slave's interface from one variable table (:class:`Variable`),
+  with FMI array names ``x[1]``, ``A[1,2]``, descriptions and start values taken
+  from the configuration the build writes into the FMU's resources;
+* catches every exception at every entry point pythonfmu calls, logs the
+  traceback through the FMI logger with the status it means, and returns
+  normally — a rejected value (a NaN input, a bad parameter) is logged with
+  ``fmi2Discard`` or ``fmi2Error`` and not stored; the FMU binary (see
+  ``fmi_shim.c``) turns what was logged into the status of the call;
+* saves hidden state (arrays, random generators, sample buffers, gains) in the
+  FMU state next to the registered variables;
+* writes ``ModelStructure/Outputs`` with the true input dependencies.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
+
+__all__ = ["CONFIG_FILE", "Fmi2Status", "GuardedSlave", "Rejected", "Variable", "element_names"]
+
+CONFIG_FILE = "fmu_hinf_config.json"
+"""The slave configuration the build writes into each FMU's resources folder."""
+
+_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+
+
+class Rejected(Exception):
+    """A value or a call the slave refuses; logged with ``status``, the call goes on."""
+
+    def __init__(self, message: str, status: Fmi2Status = Fmi2Status.error):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One row of a slave's variable table; ``shape`` names config dimensions, () is a scalar.
+
+    ``depends_on`` lists the input variables an output depends on directly
+    (direct feedthrough); every other output depends on no input.
+    """
+
+    name: str
+    shape: tuple
+    type: str
+    causality: str
+    description: str
+    variability: str | None = None
+    depends_on: tuple = field(default_factory=tuple)
+
+
+def element_names(name: str, shape: tuple[int, ...]) -> list[tuple[str, tuple]]:
+    """FMI names of an array's elements, 1-based: ``x[1]``, ``A[1,2]``; a scalar keeps its name."""
+    if not shape:
+        return [(name, ())]
+    return [(f"{name}[{','.join(str(i + 1) for i in index)}]", index) for index in np.ndindex(*shape)]
+
+
+def _index_text(index: tuple) -> str:
+    if not index:
+        return ""
+    if len(index) == 1:
+        return f" (component {index[0] + 1})"
+    return f" (row {index[0] + 1}, column {index[1] + 1})"
+
+
+class GuardedSlave(Fmi2Slave):
+    """Base class: configuration, variable table, guarded entry points, hidden state."""
+
+    MODEL_NAME = "GuardedSlave"
+    VARIABLES: tuple = ()
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = self.MODEL_NAME
+        config_path = Path(self.resources or ".") / CONFIG_FILE
+        self.config = json.loads(config_path.read_text(encoding="utf-8"))
+        self.description = self.config.get("description", self.description)
+        if "default_experiment" in self.config:
+            experiment = self.config["default_experiment"]
+            self.default_experiment = DefaultExperiment(experiment["start"], experiment["stop"], experiment["step"])
+        self.time = 0.0
+        self.values: dict[str, np.ndarray] = {}
+        self._fmi_index: dict[str, int] = {}
+        self._table = {variable.name: variable for variable in self.VARIABLES}
+        for variable in self.VARIABLES:
+            self._register(variable)
+
+    # -- the variable table ---------------------------------------------------------------
+    def shape_of(self, variable: Variable) -> tuple[int, ...]:
+        return tuple(self.config["dimensions"][key] if isinstance(key, str) else key for key in variable.shape)
+
+    def _register(self, variable: Variable) -> None:
+        shape = self.shape_of(variable)
+        dtype = float if variable.type == "Real" else int if variable.type == "Integer" else bool
+        start = self.config.get("start", {}).get(variable.name, 0)
+        self.values[variable.name] = np.array(np.broadcast_to(np.asarray(start, dtype=dtype), shape), dtype=dtype)
+        causality = getattr(Fmi2Causality, variable.causality)
+        variability = variable.variability or (
+            "fixed" if variable.causality == "parameter"
+            else "continuous" if variable.type == "Real" else "discrete")
+        for fmi_name, index in element_names(variable.name, shape):
+            kwargs = dict(causality=causality, variability=getattr(Fmi2Variability, variability),
+                          description=variable.description + _index_text(index),
+                          getter=self._getter(variable.name, index, dtype),
+                          setter=self._setter(variable, index, dtype, fmi_name))
+            if variable.causality == "output":
+                kwargs["initial"] = Fmi2Initial.exact
+            self.register_variable(_TYPES[variable.type](fmi_name, **kwargs), nested=False)
+            self._fmi_index[fmi_name] = len(self.vars)
+
+    def _getter(self, name: str, index: tuple, dtype):
+        def get():
+            self.before_output(name)
+            return dtype(self.values[name][index])
+        return get
+
+    def _setter(self, variable: Variable, index: tuple, dtype, fmi_name: str):
+        def set_(value):
+            if dtype is float and not math.isfinite(value):
+                raise Rejected(f"{fmi_name} = {value!r} rejected: values must be finite; "
+                               f"{self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
+            self.check_value(variable, index, value)
+            self.values[variable.name][index] = value
+            self.after_set(variable)
+        return set_
+
+    def assign(self, name: str, value) -> None:
+        """Write a variable's value in place (its shape and type stay those of the table)."""
+        self.values[name][...] = value
+
+    def check_value(self, variable: Variable, index: tuple, value) -> None:
+        """Raise :class:`Rejected` to refuse a value (subclasses check their parameters)."""
+
+    def after_set(self, variable: Variable) -> None:
+        """Called after a variable changed (e.g. to note when inputs were given)."""
+
+    def before_output(self, name: str) -> None:
+        """Called before an output is read (e.g. to evaluate a direct feedthrough)."""
+
+    # -- what subclasses implement ----------------------------------------------------------
+    def configure(self) -> None:
+        """Build the numerical objects from the parameters (after initialization, after a restore)."""
+
+    def step(self, t: float, h: float) -> None:
+        """Advance from t to t + h; raise :class:`Rejected` to refuse."""
+        raise NotImplementedError
+
+    def hidden_state(self) -> dict:
+        """JSON-able state that is not a registered variable."""
+        return {}
+
+    def restore_hidden(self, hidden: dict) -> None:
+        """Inverse of :meth:`hidden_state`."""
+
+    # -- logging and guarding -------------------------------------------------------------
+    def report(self, message: str, status: Fmi2Status = Fmi2Status.error) -> None:
+        # the FMI logger treats the message as a printf format: double every '%'
+        self.log(message.replace("%", "%%"), status)
+
+    def _guard(self, what: str, action, fallback=None):
+        try:
+            return action()
+        except Rejected as rejected:
+            self.report(str(rejected), rejected.status)
+        except Exception as exc:  # noqa: BLE001 - every failure becomes a logged fmi2Error
+            detail = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+            self.report(f"{what} failed: {exc}\n{detail}")
+        return fallback
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        def setup():
+            self.time = float(start_time)
+        self._guard("fmi2SetupExperiment", setup)
+
+    def exit_initialization_mode(self):
+        self._guard("fmi2ExitInitializationMode", self.configure)
+
+    def do_step(self, current_time, step_size):
+        def advance():
+            if not (step_size > 0 and math.isfinite(step_size)):
+                raise Rejected(f"fmi2DoStep: the communication step size must be > 0, got {step_size!r}")
+            if abs(current_time - self.time) > 1e-9 * max(1.0, abs(self.time)):
+                raise Rejected(f"fmi2DoStep: the step starts at {current_time!r}, but the FMU is at {self.time!r}")
+            self.step(float(current_time), float(step_size))
+            self.time = float(current_time) + float(step_size)
+            return True
+        return bool(self._guard("fmi2DoStep", advance, False))
+
+    def _setter_loop(self, vrs, values, kind):
+        for vr, value in zip(vrs, values):
+            name = self.vars[vr].name
+            self._guard(f"fmi2Set{kind}({name})", lambda: self.vars[vr].setter(value))
+
+    def set_real(self, vrs, values):
+        self._setter_loop(vrs, values, "Real")
+
+    def set_integer(self, vrs, values):
+        self._setter_loop(vrs, values, "Integer")
+
+    def set_boolean(self, vrs, values):
+        self._setter_loop(vrs, values, "Boolean")
+
+    def get_real(self, vrs):
+        return self._guard("fmi2GetReal", lambda: Fmi2Slave.get_real(self, vrs), [0.0] * len(vrs))
+
+    def get_integer(self, vrs):
+        return self._guard("fmi2GetInteger", lambda: Fmi2Slave.get_integer(self, vrs), [0] * len(vrs))
+
+    def get_boolean(self, vrs):
+        return self._guard("fmi2GetBoolean", lambda: Fmi2Slave.get_boolean(self, vrs), [False] * len(vrs))
+
+    def _get_fmu_state(self):
+        def capture():
+            return {"values": {name: array.tolist() for name, array in self.values.items()},
+                    "time": self.time, "hidden": self.hidden_state()}
+        return self._guard("fmi2GetFMUstate", capture, {})
+
+    def _set_fmu_state(self, state):
+        def restore():
+            for name, array in state["values"].items():
+                self.values[name] = np.array(array, dtype=self.values[name].dtype).reshape(self.values[name].shape)
+            self.time = state["time"]
+            self.configure()
+            self.restore_hidden(state["hidden"])
+        self._guard("fmi2SetFMUstate", restore)
+
+    # -- the model description -------------------------------------------------------------
+    def to_xml(self, model_options=dict()):
+        root = super().to_xml(model_options)
+        names = [variable.name for variable in self.vars.values()]
+        outputs = root.find("ModelStructure/Outputs")
+        if outputs is not None:
+            for unknown in outputs.findall("Unknown"):
+                fmi_name = names[int(unknown.get("index")) - 1]
+                variable = self._table[fmi_name.split("[")[0]]
+                inputs = [self._fmi_index[element] for source in variable.depends_on
+                          for element, _ in element_names(source, self.shape_of(self._table[source]))]
+                unknown.set("dependencies", " ".join(str(index) for index in inputs))
+                if inputs:
+                    unknown.set("dependenciesKind", " ".join("dependent" for _ in inputs))
+        return root
