@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import warnings
@@ -12,23 +11,7 @@ import warnings
 import numpy as np
 
 from .errors import EstimationWarning, InputError
-
-
-def json_safe(value):
-    """Plain JSON data: arrays to lists, non-finite floats to None (strict JSON has no NaN)."""
-    if isinstance(value, dict):
-        return {str(key): json_safe(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(item) for item in value]
-    if isinstance(value, np.ndarray):
-        return json_safe(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
+from .jsonsafe import json_safe
 
 
 def print_json(data) -> None:
@@ -114,6 +97,58 @@ def _montecarlo(args) -> int:
     return 0
 
 
+def _build(args) -> int:
+    from .build import build_fmus, validate
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    built = build_fmus(scenario, args.output, plain=args.plain)
+    for role, path in built.paths.items():
+        problems = validate(path)
+        print(f"{path}  ({role}; validate_fmu: {'no problems' if not problems else '; '.join(problems)})")
+    return 0
+
+
+def _run(args) -> int:
+    from tqdm import tqdm
+
+    from .build import ensure_fmus
+    from .engine import communication_grid
+    from .master import run_cosimulation
+    from .results import write_results
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.seed is not None:
+        scenario = scenario.replace(seed=args.seed)
+    folder = args.output or f"results/{scenario.name}"
+    fmus = ensure_fmus(scenario, args.fmus)
+    steps = communication_grid(scenario).size - 1
+    show = not args.json and sys.stderr.isatty()
+    with tqdm(total=2 * steps - int(round((scenario.T1 - scenario.t0) / scenario.h)), desc="co-simulation",
+              unit="step", disable=not show, file=sys.stderr) as bar:
+        result = run_cosimulation(scenario, fmus=fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
+                                  logging_on=args.fmu_logging, progress=bar.update)
+    data = write_results(folder, result, scenario, plots=not args.no_plots)
+    if args.json:
+        print_json(data)
+        return 0
+    rms = data["stage_rms_e"]
+    fork = data["fork"]
+    print(f"{scenario.name}: {scenario.title}")
+    print(f"  seed {data['seed']}, {data['ordering']}, exogenous inputs from the {data['exogenous']}, "
+          f"{data['steps']} steps in {data['wall_time']:.2f} s ({data['steps_per_second']:.0f} steps/s)")
+    print("  stage switches: " + ", ".join(f"t = {s['time']:g} → {s['stage']}" for s in data["switches"]))
+    print(f"  RMS |e| by stage: {rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}")
+    print(f"  Ar_hat = {np.round(np.array(data['Ar_hat']), 4).tolist()}")
+    print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
+    print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
+          f" staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} (ratio {fork['ratio_rms']:.3f})")
+    for name, path in data["files"].items():
+        print(f"  {name:12s} {path}")
+    return 0
+
+
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rho", type=float, help="attenuation level (default: the scenario's)")
     parser.add_argument("--method", choices=("riccati", "lmi"), help="synthesis route (default: the scenario's)")
@@ -130,6 +165,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_design_options(design)
     design.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     design.set_defaults(handler=_design)
+
+    run = commands.add_parser("run", help="build (when needed) and co-simulate the four FMUs; CSV, JSON, figures")
+    run.add_argument("scenario", help="built-in name or a TOML file")
+    run.add_argument("-o", "--output", help="results folder (default: results/SCENARIO)")
+    run.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO)")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                     help="gauss-seidel: u(t) from x(t) (default); jacobi: every FMU on the previous outputs")
+    run.add_argument("--exogenous", choices=("master", "fmu"), default="master",
+                     help="dW and disturbances from the master's generator or from the ExogenousSource FMU")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    run.add_argument("--fmu-logging", action="store_true", help="instantiate the FMUs with loggingOn")
+    run.add_argument("--json", action="store_true", help="print the JSON summary instead of the table")
+    run.set_defaults(handler=_run)
+
+    build = commands.add_parser("build", help="build the four FMUs of a scenario (plant, reference, source, controller)")
+    build.add_argument("scenario", help="built-in name or a TOML file")
+    build.add_argument("-o", "--output", help="output folder (default: fmu-build/SCENARIO)")
+    build.add_argument("--plain", action="store_true",
+                       help="pythonfmu's binary alone: no status shim, no libpython promotion for C hosts")
+    build.set_defaults(handler=_build)
 
     montecarlo = commands.add_parser("montecarlo", help="many-path Monte Carlo: stage-wise errors and both sides of (★)")
     montecarlo.add_argument("scenario", help="built-in name or a TOML file")

@@ -52,14 +52,14 @@ def check_reference_hurwitz(system: AugmentedSystem) -> None:
         ≥ 0: the reference block of Ã is uncontrollable, so no mean-square
         stabilising gain and no strict solution of Theorem 2 or 3 exists.
     """
-    abscissa = float(np.linalg.eigvals(system.Ar_hat).real.max())
+    abscissa = float(np.linalg.eigvals(system.Ar_hat).real.max()) + 0.0  # + 0.0: no "-0" in the message
     if abscissa - system.discount / 2 >= 0:
         raise InputError("Ar_hat", f"Âr is not Hurwitz (largest real part of an eigenvalue {abscissa:.6g}"
                                    + (f", {abscissa - system.discount / 2:.6g} after the discount α = {system.discount:g}"
                                       if system.discount else "")
                                    + "): the reference block is uncontrollable, so no mean-square stabilising gain "
                                      "and no strict solution of Theorems 2 and 3 exists; design for the discounted "
-                                     f"cost e^(−αt) with design.discount = α > {2 * abscissa:.6g}")
+                                     f"cost e^(−αt) with design.discount = α > {max(2 * abscissa, 0.0):.6g}")
 
 
 def min_rho_theorem2(system: AugmentedSystem, *, method: str = "riccati", margin: float = DEFAULT_MARGIN,
