@@ -34,3 +34,10 @@ def _quiet_solver_warnings():
 def random_stable(n: int, rng: np.random.Generator, margin: float = 0.5) -> np.ndarray:
     A = rng.standard_normal((n, n))
     return A - (np.linalg.eigvals(A).real.max() + margin) * np.eye(n)
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    """The four FMUs of each built-in example, built once per test session."""
+    from fmu_hinf.build import build_fmus
+    return {name: build_fmus(name, tmp_path_factory.mktemp(name)) for name in EXAMPLES}

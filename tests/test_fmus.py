@@ -1,0 +1,221 @@
+"""The FMUs: model descriptions, loading anywhere, independence, state replay, faults."""
+
+import json
+import subprocess
+import sys
+import textwrap
+import xml.etree.ElementTree as ET
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.fmi1 import FMICallException
+
+from conftest import EXAMPLES
+from fmu_hinf.build import SLAVES, validate
+from fmu_hinf.engine import communication_grid, exogenous_inputs, simulate
+from fmu_hinf.fmi import Unit
+from fmu_hinf.scenario import load_scenario
+
+ROLES = tuple(SLAVES)
+DISCARD, ERROR = 2, 3
+
+
+def model_description(path):
+    with zipfile.ZipFile(path) as archive:
+        return ET.fromstring(archive.read("modelDescription.xml"))
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+@pytest.mark.parametrize("role", ROLES)
+def test_validate_fmu_reports_no_problems(built, name, role):
+    assert validate(built[name][role]) == []
+
+
+@pytest.mark.parametrize("role", ROLES)
+def test_every_variable_has_a_description_and_flags_are_true(built, role):
+    root = model_description(built["example2"][role])
+    variables = root.findall("ModelVariables/ScalarVariable")
+    assert variables and all(v.get("description") for v in variables)
+    cosim = root.find("CoSimulation").attrib
+    assert cosim["canGetAndSetFMUstate"] == cosim["canSerializeFMUstate"] == "true"
+    assert cosim["canHandleVariableCommunicationStepSize"] == "true"
+    assert cosim["canBeInstantiatedOnlyOncePerProcess"] == "false"
+    experiment = root.find("DefaultExperiment").attrib
+    scenario = load_scenario("example2")
+    assert float(experiment["stopTime"]) == scenario.Tf and float(experiment["stepSize"]) == scenario.h
+
+
+def test_outputs_declare_their_true_dependencies(built):
+    def dependencies(role):
+        root = model_description(built["example2"][role])
+        names = [v.get("name") for v in root.findall("ModelVariables/ScalarVariable")]
+        return {names[int(u.get("index")) - 1]: [names[int(i) - 1] for i in u.get("dependencies").split()]
+                for u in root.findall("ModelStructure/Outputs/Unknown")}
+    plant = dependencies("plant")
+    assert set(plant) == {"x[1]", "x[2]", "x[3]"} and all(deps == [] for deps in plant.values())
+    controller = dependencies("controller")
+    inputs = ["x[1]", "x[2]", "x[3]", "xr[1]", "xr[2]", "xr[3]"]
+    assert controller["u[1]"] == inputs and controller["v_worst[2]"] == inputs
+    assert controller["stage"] == [] and controller["K3[1,1]"] == []
+
+
+def test_a_built_fmu_runs_in_a_fresh_process_outside_the_repo_without_the_package(built, tmp_path):
+    plant, controller = built["example1"]["plant"], built["example1"]["controller"]
+    scenario = load_scenario("example1")
+    run = simulate(scenario, 1)
+    inputs = {"time": run.t.tolist(), "x": run.x[0, :, 0].tolist(), "xr": run.xr[0, :, 0].tolist()}
+    script = textwrap.dedent(f"""
+        import json, sys
+        import numpy as np
+        sys.modules["fmu_hinf"] = None          # the installed package must not be needed
+        from fmpy import simulate_fmu
+        plant = simulate_fmu({str(plant)!r}, stop_time=0.1, output_interval=0.01,
+                             start_values={{"dW": 0.01, "u[1]": 1.0}})
+        data = json.loads({json.dumps(json.dumps(inputs))})
+        signals = np.array(list(zip(data["time"], data["x"], data["xr"])),
+                           dtype=[("time", float), ("x[1]", float), ("xr[1]", float)])
+        ctl = simulate_fmu({str(controller)!r}, stop_time=1.2, output_interval=0.01, input=signals,
+                           output=["stage", "u[1]"])
+        print(json.dumps({{"x": plant["x[1]"].tolist(), "stage": ctl["stage"].tolist()}}))
+    """)
+    result = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=300, env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+    assert result.returncode == 0, result.stderr
+    data = json.loads(result.stdout.strip().splitlines()[-1])
+    assert data["x"][0] == 3.0 and data["x"][-1] != 3.0
+    assert data["stage"][0] == 1 and data["stage"][-1] == 2  # recorded its samples and designed at tN = 1
+
+
+def test_two_instances_of_one_fmu_are_independent(built):
+    path = built["example1"]["plant"]
+    with Unit(path, "first") as first, Unit(path, "second") as second:
+        first.initialize(0.0)
+        second.initialize(0.0)
+        first.set("dW", 0.1)
+        second.set("dW", -0.1)
+        for k in range(5):
+            first.fmu.doStep(0.01 * k, 0.01)
+        second.fmu.doStep(0.0, 0.01)
+        assert first.get("x") != second.get("x")
+        assert second.get("x") == pytest.approx(3.0 + (-2 * 3.0) * 0.01 + 0.16 * 3.0 * -0.1
+                                                + 0.5 * 0.16 * 0.16 * 3.0 * (0.01 - 0.01), rel=1e-12)
+
+
+def test_fmus_of_two_scenarios_and_all_four_roles_coexist_in_one_process(built):
+    from fmu_hinf.master import run_cosimulation
+    one = run_cosimulation("example1", fmus=built["example1"], exogenous="fmu")
+    two = run_cosimulation("example2", fmus=built["example2"], exogenous="fmu")
+    again = run_cosimulation("example1", fmus=built["example1"], exogenous="fmu")
+    assert np.array_equal(one.trajectory.x, again.trajectory.x)
+    assert two.trajectory.x.shape[1] == 3 and one.trajectory.x.shape[1] == 1
+
+
+def drive(unit, role, scenario, steps, start, inputs):
+    """Step one FMU over grid points start … start+steps with recorded inputs; return its outputs."""
+    times = communication_grid(scenario)
+    outputs = {"plant": "x", "reference": "xr", "exogenous": "dW", "controller": "u"}[role]
+    values = []
+    for k in range(start, start + steps):
+        for name, series in inputs.items():
+            unit.set(name, series[k])
+        row = [np.atleast_1d(unit.get(outputs))]
+        if role == "controller":
+            row += [np.atleast_1d(unit.get(name)) for name in ("stage", "K2", "v_worst")]
+        values.append(np.concatenate([np.ravel(r) for r in row]))
+        unit.fmu.doStep(times[k], times[k + 1] - times[k])
+    return np.array(values)
+
+
+@pytest.mark.parametrize("role", ROLES)
+def test_state_replay_is_bit_exact(built, role):
+    name = "example1" if role == "controller" else "example2"
+    scenario = load_scenario(name)
+    times = communication_grid(scenario)
+    run = simulate(scenario, 1)
+    noise = exogenous_inputs(scenario, times, 1)
+    series = {
+        "plant": {"u": run.u[0], "v1": noise.v["v1"], "v2": noise.v["v2"], "dW": noise.dW[0]},
+        "reference": {"v3": noise.v["v3"]},
+        "exogenous": {},
+        "controller": {"x": run.x[0], "xr": run.xr[0]},
+    }[role]
+    save_at = int(np.searchsorted(times, scenario.tN)) - 3  # the controller crosses tN after the save
+    path = built[name][role]
+    with Unit(path, "original") as unit, Unit(path, "copy") as copy:
+        unit.initialize(scenario.t0)
+        drive(unit, role, scenario, save_at, 0, series)
+        state = unit.save_state()
+        first = drive(unit, role, scenario, 12, save_at, series)
+        unit.restore_state(state)
+        replay = drive(unit, role, scenario, 12, save_at, series)
+        copy.initialize(scenario.t0)
+        copy.restore_state(state)  # a serialised state also moves to another instance
+        moved = drive(copy, role, scenario, 12, save_at, series)
+    assert np.array_equal(first, replay) and np.array_equal(first, moved)
+    if role == "controller":
+        assert first[0, 1] == 1 and first[-1, 1] == 2  # the replay went across tN: samples, estimate, design
+
+
+def faulty_unit(built, role="plant", **kwargs):
+    unit = Unit(built["example1"][role], f"fault-{role}", **kwargs)
+    unit.initialize(0.0)
+    return unit
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
+def test_a_non_finite_input_is_discarded_with_a_message(built, value):
+    with faulty_unit(built) as unit:
+        with pytest.raises(FMICallException) as info:
+            unit.set("dW", value)
+        assert info.value.status == DISCARD
+        assert "dW" in unit.messages[-1].text and "must be finite" in unit.messages[-1].text
+        assert unit.get("dW") == 0.0  # the previous value is kept
+        unit.fmu.doStep(0.0, 0.01)  # and the FMU carries on
+
+
+@pytest.mark.parametrize("step", [0.0, -0.01])
+def test_a_non_positive_step_size_is_an_error_with_a_message(built, step):
+    with faulty_unit(built) as unit:
+        with pytest.raises(FMICallException) as info:
+            unit.fmu.doStep(0.0, step)
+        assert info.value.status == ERROR
+        assert "step size must be > 0" in unit.messages[-1].text
+
+
+@pytest.mark.parametrize("role, name, value, reason", [
+    ("plant", "scheme", 7, "choose 1 (Milstein) or 2"),
+    ("controller", "method", 9, "choose one of 1 (riccati), 2 (lmi)"),
+    ("controller", "rho", -1.0, "must be > 0"),
+    ("exogenous", "h", 0.0, "must be > 0"),
+])
+def test_a_setter_given_a_bad_value_is_an_error_with_a_message(built, role, name, value, reason):
+    unit = Unit(built["example1"][role], "bad-value")
+    with unit:
+        unit.fmu.setupExperiment(startTime=0.0)
+        unit.fmu.enterInitializationMode()
+        with pytest.raises(FMICallException) as info:
+            unit.set(name, value)
+        assert info.value.status == ERROR
+        assert reason in unit.messages[-1].text
+
+
+def test_an_exception_inside_a_slave_is_an_error_with_its_traceback_even_without_logging(built):
+    # ρ = 0.1 is infeasible for Theorem 2: the design at tN raises inside the controller
+    scenario = load_scenario("example1")
+    with Unit(built["example1"]["controller"], "infeasible", logging_on=False) as unit:
+        unit.fmu.setupExperiment(startTime=0.0)
+        unit.fmu.enterInitializationMode()
+        unit.set("rho", 0.1)
+        unit.fmu.exitInitializationMode()
+        times = communication_grid(scenario)
+        run = simulate(scenario, 1)
+        with pytest.raises(FMICallException) as info:
+            for k in range(times.size - 1):
+                unit.set("x", run.x[0, k])
+                unit.set("xr", run.xr[0, k])
+                unit.fmu.doStep(times[k], times[k + 1] - times[k])
+        assert info.value.status == ERROR
+        text = unit.messages[-1].text
+        assert "smallest feasible ρ is 0.740278" in text and "Traceback" in text
+        assert times[k] == scenario.tN
