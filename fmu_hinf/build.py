@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
+import site
 import subprocess
 import sys
 import sysconfig
@@ -156,8 +158,21 @@ def _slave_script(folder: Path, role: str, bundle: str, digest: str) -> Path:
         raise InputError("build", f"fmus/{module}.py does not define class {class_name}")
     source = source.replace(f"class {class_name}(", f"class {unique}(", 1)
     path = folder / f"{module}_{digest}.py"
-    path.write_text(source, encoding="utf-8")
+    path.write_text(_REQUIREMENTS_CHECK + source, encoding="utf-8")
     return path
+
+
+_REQUIREMENTS_CHECK = '''# added by fmu-hinf build: say clearly what is missing when the host's Python lacks a package
+try:
+    import numpy, scipy  # noqa: E401,F401
+except ImportError as _missing:
+    import sys as _sys
+    raise ImportError(f"this FMU needs numpy and scipy (and cvxpy for the LMI route), but "
+                      f"{_missing.name!r} cannot be imported by the Python that runs it ({_sys.version.split()[0]}, "
+                      f"prefix {_sys.prefix}); set PYTHONHOME and PYTHONPATH to an environment that has them "
+                      f"(sys.path = {_sys.path})") from None
+
+'''
 
 
 def python_library() -> str | None:
@@ -168,6 +183,13 @@ def python_library() -> str | None:
     return str(path) if path.exists() else None
 
 
+def python_environment() -> list[str]:
+    """The site-packages folders of the building interpreter (a venv's included): what a host
+    without Python of its own needs on PYTHONPATH to find numpy and scipy."""
+    folders = site.getsitepackages() + ([site.getusersitepackages()] if site.ENABLE_USER_SITE else [])
+    return [folder for folder in folders if Path(folder).is_dir()]
+
+
 def compile_shim(target: Path, inner_name: str, *, link_python: bool = True) -> None:
     """Compile ``fmi_shim.c`` into ``target`` (needs a C compiler: cc)."""
     import fmpy
@@ -176,7 +198,8 @@ def compile_shim(target: Path, inner_name: str, *, link_python: bool = True) -> 
     command = ["cc", "-shared", "-fPIC", "-O2", f"-I{headers}", f'-DINNER_LIBRARY="{inner_name}"']
     library = python_library() if link_python else None
     if library:
-        command.append(f'-DPYTHON_LIBRARY="{library}"')
+        command += [f'-DPYTHON_LIBRARY="{library}"', f'-DPYTHON_HOME="{sys.base_prefix}"',
+                    f'-DPYTHON_PATH="{os.pathsep.join(python_environment())}"']
     # -z nodelete: the exit handler the shim registers must outlive fmpy's dlclose
     command += [str(PACKAGE / "fmi_shim.c"), "-o", str(target), "-Wl,-z,nodelete", "-ldl"]
     try:

@@ -8,7 +8,8 @@
  * watches the log of each call and returns the worst status logged, and never fmi2Fatal.
  *
  * Built by fmu_hinf/build.py with
- *   cc -shared -fPIC -O2 -DINNER_LIBRARY='"<id>.pythonfmu.so"' [-DPYTHON_LIBRARY='"/…/libpython3.x.so"']
+ *   cc -shared -fPIC -O2 -DINNER_LIBRARY='"<id>.pythonfmu.so"'
+ *      [-DPYTHON_LIBRARY='"/…/libpython3.x.so"' -DPYTHON_HOME='"…"' -DPYTHON_PATH='"…"'] -Wl,-z,nodelete
  * PYTHON_LIBRARY: when the host process has no Python of its own (a C/C++ master), libpython is
  * opened with RTLD_GLOBAL before the inner binary, whose Py* symbols are left unresolved; Python's
  * own extension modules then find them too. A Python host is detected and left alone.
@@ -87,10 +88,43 @@ static void finalize_inner(void) {
 }
 
 #ifdef PYTHON_LIBRARY
+/* Only a host without Python of its own needs libpython in the global scope. The interpreter
+   pythonfmu then starts must find the environment the FMU was built in: without PYTHONHOME an
+   embedded Python looks for "python3" on PATH and may settle on another installation. Values the
+   user set are kept (PYTHONPATH is extended, not replaced). */
 __attribute__((constructor)) static void promote_python(void) {
-    /* Only a host without Python of its own needs libpython in the global scope. */
-    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") == NULL) {
-        dlopen(PYTHON_LIBRARY, RTLD_NOW | RTLD_GLOBAL);
+    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL) return;
+#ifdef PYTHON_HOME
+    setenv("PYTHONHOME", PYTHON_HOME, 0);
+#endif
+#ifdef PYTHON_PATH
+    {
+        const char *current = getenv("PYTHONPATH");
+        if (current && *current) {
+            size_t size = strlen(current) + strlen(PYTHON_PATH) + 2;
+            char *joined = (char *)malloc(size);
+            if (joined) {
+                snprintf(joined, size, "%s:%s", current, PYTHON_PATH);
+                setenv("PYTHONPATH", joined, 1);
+                free(joined);
+            }
+        } else {
+            setenv("PYTHONPATH", PYTHON_PATH, 1);
+        }
+    }
+#endif
+    {
+        /* Start the interpreter here, release the GIL, and never finalise it: pythonfmu then treats
+           the host as a Python host (a GIL per call, from any thread) instead of running Python on a
+           worker thread of its own that calls Py_FinalizeEx at exit, which numpy and scipy do not
+           survive (a heap corruption in the final garbage collection, seen in ecos). */
+        void *python = dlopen(PYTHON_LIBRARY, RTLD_NOW | RTLD_GLOBAL);
+        void (*initialize)(int) = python ? (void (*)(int))dlsym(python, "Py_InitializeEx") : NULL;
+        void *(*save_thread)(void) = python ? (void *(*)(void))dlsym(python, "PyEval_SaveThread") : NULL;
+        if (initialize && save_thread) {
+            initialize(0); /* 0: leave the host's signal handlers alone */
+            save_thread();
+        }
     }
 }
 #endif
@@ -184,8 +218,15 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     shim->wrapped.componentEnvironment = shim;
     shim->loggingOn = loggingOn;
     /* the inner FMU always logs, so that errors reach the shim whatever the host asked for */
+    shim->worst = fmi2OK;
     shim->inner = api.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &shim->wrapped, visible,
                                   fmi2True);
+    /* pythonfmu returns a component even when the slave could not be created (a missing package,
+       say); it has logged why, and the host should stop here rather than simulate zeros */
+    if (shim->inner && shim->worst >= fmi2Error) {
+        api.FreeInstance(shim->inner);
+        shim->inner = NULL;
+    }
     if (!shim->inner) {
         /* not freed: pythonfmu may keep the logger it was given (and call it as the interpreter
            finalises) even when its constructor failed; one small struct is cheaper than a crash */
