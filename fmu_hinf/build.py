@@ -167,10 +167,11 @@ try:
     import numpy, scipy  # noqa: E401,F401
 except ImportError as _missing:
     import sys as _sys
-    raise ImportError(f"this FMU needs numpy and scipy (and cvxpy for the LMI route), but "
-                      f"{_missing.name!r} cannot be imported by the Python that runs it ({_sys.version.split()[0]}, "
-                      f"prefix {_sys.prefix}); set PYTHONHOME and PYTHONPATH to an environment that has them "
-                      f"(sys.path = {_sys.path})") from None
+    _lines = [line.strip() for line in str(_missing).splitlines() if line.strip()]
+    raise ImportError(f"this FMU needs numpy and scipy (and cvxpy for the LMI route), but the Python that runs "
+                      f"it ({_sys.version.split()[0]}, prefix {_sys.prefix}) cannot import them; set PYTHONHOME and "
+                      f"PYTHONPATH to an environment that has them (sys.path = {_sys.path}). "
+                      f"The import error: {_lines[-1] if _lines else type(_missing).__name__}") from None
 
 '''
 

@@ -149,6 +149,36 @@ def _run(args) -> int:
     return 0
 
 
+def _export_ssp(args) -> int:
+    from .build import ensure_fmus
+    from .scenario import load_scenario
+    from .ssp import export_ssp
+
+    scenario = load_scenario(args.scenario)
+    path = export_ssp(scenario, args.output, fmus=ensure_fmus(scenario, args.fmus))
+    print(path)
+    return 0
+
+
+def _check(args) -> int:
+    from .check import check
+
+    failed = 0
+    for path in args.paths:
+        for result in check(path):
+            print(result.line())
+            failed += not result.passed
+    return 1 if failed else 0
+
+
+def _regress(args) -> int:
+    from .regress import format_reports, regress
+
+    reports = regress(args.scenario or None, update=args.update)
+    print(format_reports(reports))
+    return 1 if any(report.failures for report in reports) else 0
+
+
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rho", type=float, help="attenuation level (default: the scenario's)")
     parser.add_argument("--method", choices=("riccati", "lmi"), help="synthesis route (default: the scenario's)")
@@ -186,6 +216,21 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--plain", action="store_true",
                        help="pythonfmu's binary alone: no status shim, no libpython promotion for C hosts")
     build.set_defaults(handler=_build)
+
+    ssp = commands.add_parser("export-ssp", help="the scenario's four FMUs as one SSP 1.0 package")
+    ssp.add_argument("scenario", help="built-in name or a TOML file")
+    ssp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
+    ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO)")
+    ssp.set_defaults(handler=_export_ssp)
+
+    check = commands.add_parser("check", help="validate_fmu, fmutool -check and a smoke run for .fmu/.ssp files")
+    check.add_argument("paths", nargs="+", help=".fmu or .ssp files")
+    check.set_defaults(handler=_check)
+
+    regress = commands.add_parser("regress", help="run the built-in scenarios against the stored references")
+    regress.add_argument("--update", action="store_true", help="re-baseline: overwrite the references")
+    regress.add_argument("--scenario", action="append", help="only this built-in scenario (repeatable)")
+    regress.set_defaults(handler=_regress)
 
     montecarlo = commands.add_parser("montecarlo", help="many-path Monte Carlo: stage-wise errors and both sides of (★)")
     montecarlo.add_argument("scenario", help="built-in name or a TOML file")

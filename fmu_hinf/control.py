@@ -21,10 +21,9 @@ import numpy as np
 from .design import Design, design_from_samples
 from .errors import InputError
 from .scenario import DesignOptions, Scenario
+from .sde import TIME_TOLERANCE, same_time
 from .systems import Plant, worst_case_gain
 
-TIME_TOLERANCE = 1e-9
-"""Relative tolerance for 'this communication point is that sample time'."""
 
 
 def stage_at(t: float, tN: float, T1: float) -> int:
@@ -153,7 +152,7 @@ class HybridController:
                 raise InputError("reference", "the paths observe different references in stage 1; the many-path "
                                               "driver designs once for all paths (use replay or a deterministic v3)")
             xr = xr[0]
-        if memory.sample_times and t == memory.sample_times[-1] and memory.K2 is None:
+        if memory.sample_times and same_time(t, memory.sample_times[-1]) and memory.K2 is None:
             # evaluated again at the same time (newer inputs): the newer value is the observation
             memory.samples[-1] = xr.copy()
             return
@@ -162,7 +161,9 @@ class HybridController:
             return
         due = self.observation_times[recorded]
         if t >= due - TIME_TOLERANCE * max(1.0, abs(due)):
-            memory.sample_times.append(float(t))
+            # a master that accumulates t += h arrives at 0.20000000000000004: that is the sample time,
+            # and recording it as such keeps the estimate (and the flat stage-3 design) identical
+            memory.sample_times.append(float(due) if same_time(t, due) else float(t))
             memory.samples.append(xr.copy())
 
     def _design(self) -> None:

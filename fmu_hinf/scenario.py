@@ -208,7 +208,8 @@ def _observation_times(observation: dict) -> np.ndarray:
     columns = np.shape(observation["Xr"])[-1] if np.ndim(observation["Xr"]) == 2 else 0
     dt = as_positive("observation.dt", observation["dt"])
     t0 = float(observation.get("t0", 0.0))
-    return t0 + dt * np.arange(columns)
+    # 0.05 · 3 is 0.15000000000000002 in binary; the sampling instant meant is 0.15
+    return np.round(t0 + dt * np.arange(columns), 12)
 
 
 def scenario_from_dict(data: dict, *, source: Path | None = None) -> Scenario:

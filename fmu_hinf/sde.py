@@ -89,8 +89,23 @@ class ReferenceModel:
         return xr @ Phi.T + v3 @ Gamma.T
 
 
+TIME_TOLERANCE = 1e-9
+"""Relative tolerance under which two times are the same communication point.
+
+Masters that accumulate t += h (ecos, libcosim) reach 1.0000000000000007 where
+the grid has 1.0; a sample time must still be a sample time there."""
+
+
+def same_time(a: float, b: float) -> bool:
+    return abs(a - b) <= TIME_TOLERANCE * max(1.0, abs(a), abs(b))
+
+
 def replay(times: np.ndarray, samples: np.ndarray, t: float) -> np.ndarray:
-    """The observed reference at time t: the sample itself at a sample time, linear between them."""
+    """The observed reference at time t: the sample itself at (or within tolerance of) a sample
+    time, linear between samples."""
+    nearest = int(np.argmin(np.abs(times - t)))
+    if same_time(times[nearest], t):
+        return samples[:, nearest].copy()
     return np.array([np.interp(t, times, row) for row in samples])
 
 
@@ -100,6 +115,6 @@ def reference_next(model: ReferenceModel, xr, v3, h: float, t_next: float, obser
     ``observation`` is ``(times, samples)`` when the reference replays its
     observations (stage 1), ``None`` when it follows its model throughout.
     """
-    if observation is not None and t_next <= observation[0][-1]:
+    if observation is not None and (t_next <= observation[0][-1] or same_time(t_next, observation[0][-1])):
         return np.broadcast_to(replay(*observation, t_next), np.shape(xr)).copy()
     return model.step(xr, v3, h)

@@ -135,7 +135,7 @@ class GuardedSlave(Fmi2Slave):
                                f"{self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
             self.check_value(variable, index, value)
             self.values[variable.name][index] = value
-            self.after_set(variable)
+            self.after_set(variable, index)
         return set_
 
     def assign(self, name: str, value) -> None:
@@ -145,8 +145,8 @@ class GuardedSlave(Fmi2Slave):
     def check_value(self, variable: Variable, index: tuple, value) -> None:
         """Raise :class:`Rejected` to refuse a value (subclasses check their parameters)."""
 
-    def after_set(self, variable: Variable) -> None:
-        """Called after a variable changed (e.g. to note when inputs were given)."""
+    def after_set(self, variable: Variable, index: tuple) -> None:
+        """Called after one element of a variable changed (e.g. to note when inputs were given)."""
 
     def before_output(self, name: str) -> None:
         """Called before an output is read (e.g. to evaluate a direct feedthrough)."""
@@ -242,6 +242,12 @@ class GuardedSlave(Fmi2Slave):
     def to_xml(self, model_options=dict()):
         root = super().to_xml(model_options)
         names = [variable.name for variable in self.vars.values()]
+        # pythonfmu writes starts with 16 significant digits, which does not round-trip a double
+        # (0.15000000000000002 became "0.15"); masters that apply the start values must get ours exactly
+        for element, variable in zip(root.findall("ModelVariables/ScalarVariable"), self.vars.values()):
+            real = element.find("Real")
+            if real is not None and real.get("start") is not None:
+                real.set("start", repr(float(variable.getter())))
         outputs = root.find("ModelStructure/Outputs")
         if outputs is not None:
             for unknown in outputs.findall("Unknown"):

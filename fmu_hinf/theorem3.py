@@ -10,7 +10,9 @@ The problem as stated is ill-posed (SPEC §5): the attainable ρ tends to 0 as
 ``"effort"``
     u'Ru joins the stage-3 performance, so ``min ρ`` over K3 has a finite
     minimiser; K3 is that minimiser and the certificate is issued at the
-    scenario's ρ.
+    scenario's ρ. The minimum *value* is well determined, the minimiser is not:
+    it lies in a flat valley (on Example 2, perturbing Âr by 10⁻¹⁴ moves K3 by
+    a few percent at the same ρ to 10⁻⁶), so compare designs by ``rho_K3``.
 
 The two routes:
 

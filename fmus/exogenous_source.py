@@ -60,24 +60,33 @@ class ExogenousSource(GuardedSlave):
             self._draw(self.time)
         self._guard("fmi2ExitInitializationMode", initialize)
 
-    def next_step(self, t: float) -> float:
-        """The step the grid takes from t: the points a + j·h between events a < b, then b
-        (the same floating-point points as ``fmu_hinf.engine.communication_grid``)."""
+    def grid_point(self, t: float) -> tuple[float, float]:
+        """The grid point t stands for and the step the grid takes from it.
+
+        The grid is the points a + j·h between events a < b, then b (the same
+        floating-point points as ``fmu_hinf.engine.communication_grid``). A master
+        that accumulates t += h arrives at 2.99999999999998 where the grid has 3.0;
+        signals are evaluated at the grid point, so a square wave switching at 3.0
+        switches there for every master.
+        """
         h = float(self.values["h"])
         tolerance = 1e-9 * max(1.0, abs(t))
         later, earlier = self.events[self.events > t + tolerance], self.events[self.events <= t + tolerance]
         if later.size == 0:
-            return h
+            return t, h
         start, stop = (earlier[-1] if earlier.size else t), later[0]
         count = max(1, math.ceil((stop - start) / h - 1e-9))
         index = int(round((t - start) / h))
-        return (stop if index + 1 >= count else start + h * (index + 1)) - t
+        point = start + h * index if index else start
+        if abs(point - t) > tolerance:  # the master is not on this grid: take its time as it is
+            point = t
+        return point, (stop if index + 1 >= count else start + h * (index + 1)) - point
 
     def _draw(self, t: float) -> None:
-        self.drawn_step = self.next_step(t)
+        point, self.drawn_step = self.grid_point(t)
         self.assign("dW", self.sign * self.generator.standard_normal() * math.sqrt(self.drawn_step))
         for name, stream in self.streams.items():
-            self.assign(name, stream.value(t))
+            self.assign(name, stream.value(point))
 
     def step(self, t, h):
         if abs(h - self.drawn_step) > 1e-9 * self.drawn_step:

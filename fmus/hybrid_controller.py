@@ -19,11 +19,13 @@ FEEDTHROUGH = ("x", "xr")
 class HybridHinfController(GuardedSlave):
     """The self-contained hybrid H-infinity tracking controller.
 
-    Its outputs at a communication point are the controller's response to the
-    inputs it holds, evaluated at the time those inputs were given: a
-    Gauss–Seidel master (set x, xr at t, then read u) gets u(t) from x(t),
-    xr(t); a Jacobi master (read u, then set inputs) gets the response to the
-    inputs of the previous point — a one-step delay, and never a stale sample.
+    Its outputs answer a complete set of inputs. Read at a communication point
+    t after every input has been given at t, they are u(t) from x(t), xr(t)
+    (a Gauss–Seidel master: set, then read); read before that, they are the
+    answer at the previous point (a Jacobi master, or one that transfers its
+    connections in any other order) — a one-step delay, never a mix of new
+    and old inputs, never a stale sample. ``do_step`` at t answers at t with
+    the inputs it holds, so no sample time is skipped.
     """
 
     MODEL_NAME = "HybridHinfController"
@@ -75,7 +77,7 @@ class HybridHinfController(GuardedSlave):
     def __init__(self, **kwargs):
         self.controller = None
         super().__init__(**kwargs)
-        self.input_time = self.time
+        self.given_at = {}
         self.evaluated = None
 
     def check_value(self, variable, index, value):
@@ -86,13 +88,17 @@ class HybridHinfController(GuardedSlave):
         if variable.name == "rho" and not value > 0:
             raise Rejected(f"rho = {value} rejected: must be > 0")
 
-    def after_set(self, variable):
+    def after_set(self, variable, index):
         if variable.causality == "input":
-            self.input_time = self.time
-            self.evaluated = None
+            self.given_at[f"{variable.name}{list(index)}"] = self.time
         elif variable.variability == "tunable" and self.controller is not None:
             self.configure()  # keeps the controller's memory
             self.evaluated = None
+
+    def inputs_complete(self) -> bool:
+        """Has every input element been given at the current communication point?"""
+        size = self.values["x"].size
+        return len(self.given_at) == 2 * size and all(time == self.time for time in self.given_at.values())
 
     def configure(self):
         v = self.values
@@ -115,22 +121,21 @@ class HybridHinfController(GuardedSlave):
         def initialize():
             self.controller = None
             self.configure()
-            self.input_time = self.time
             self.evaluated = None
         self._guard("fmi2ExitInitializationMode", initialize)
 
     def before_output(self, name):
-        if self.controller is not None:
-            self.evaluate()
+        if self.controller is not None and self.inputs_complete():
+            self.evaluate(self.time)
 
-    def evaluate(self):
-        """The response to the inputs held, at the time they were given (cached)."""
+    def evaluate(self, t: float):
+        """The answer at t to the inputs held (cached per time and inputs)."""
         v = self.values
-        key = (self.input_time, v["x"].tobytes(), v["xr"].tobytes())
+        key = (t, v["x"].tobytes(), v["xr"].tobytes())
         if self.evaluated == key:
             return
         controller = self.controller
-        self.assign("u", controller.control(self.input_time, v["x"], v["xr"]))
+        self.assign("u", controller.control(t, v["x"], v["xr"]))
         self.assign("v_worst", controller.disturbance(v["x"], v["xr"]) if controller.worst_case else 0.0)
         memory = controller.memory
         self.assign("stage", memory.stage)
@@ -144,16 +149,15 @@ class HybridHinfController(GuardedSlave):
         self.evaluated = key
 
     def step(self, t, h):
-        self.input_time = t
-        self.evaluate()
+        self.evaluate(t)
 
     def hidden_state(self):
         key = self.evaluated
-        return {"memory": self.controller.memory.to_json(), "input_time": self.input_time,
+        return {"memory": self.controller.memory.to_json(), "given_at": self.given_at,
                 "evaluated": None if key is None else [key[0], key[1].hex(), key[2].hex()]}
 
     def restore_hidden(self, hidden):
         self.controller.memory = ControllerMemory.from_json(hidden["memory"])
-        self.input_time = hidden["input_time"]
+        self.given_at = dict(hidden["given_at"])
         key = hidden["evaluated"]
         self.evaluated = None if key is None else (key[0], bytes.fromhex(key[1]), bytes.fromhex(key[2]))

@@ -37,3 +37,141 @@ def test_the_ecos_cli_runs_a_built_fmu_without_ld_preload_and_exits_zero(built, 
     expected = 3.0 * (1 - 2 * 0.01 - 0.5 * 0.16 ** 2 * 0.01) ** np.arange(data["time"].size)
     assert np.allclose(data["instance::x[1][REAL]"], expected, atol=1e-6)  # the CSV prints 6 decimals
     assert data["instance::A[1,1][REAL]"][0] == -2.0
+
+
+# -- SSP: fmpy's reader, ecos (CLI and Python API), libcosim ------------------------------
+
+@pytest.fixture(scope="module")
+def ssp(built, tmp_path_factory):
+    from fmu_hinf.ssp import export_ssp
+    return export_ssp("example2", tmp_path_factory.mktemp("ssp") / "example2.ssp", fmus=built["example2"])
+
+
+@pytest.fixture(scope="module")
+def reference_runs(built):
+    """Our master on the same FMUs, noise from the ExogenousSource FMU like the external masters."""
+    from fmu_hinf.master import run_cosimulation
+    return {ordering: run_cosimulation("example2", fmus=built["example2"], exogenous="fmu", ordering=ordering)
+            for ordering in ("gauss-seidel", "jacobi")}
+
+
+def test_export_ssp_passes_read_ssd_schema_validation(ssp):
+    from fmpy.ssp.ssd import read_ssd
+    ssd = read_ssd(str(ssp), validate=True)
+    assert [element.name for element in ssd.system.elements] == ["plant", "reference", "source", "controller"]
+    assert len(ssd.system.connections) == 13
+
+
+def test_the_ecos_cli_runs_the_ssp_like_the_jacobi_master(ssp, reference_runs, tmp_path):
+    import subprocess
+    result = subprocess.run([str(ecos_cli()), "simulate", "--path", str(ssp), "--stopTime", "6", "--stepSize", "0.01"],
+                            cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:]
+    data = read_ecos_csv(tmp_path / "example2.csv")
+    x = np.column_stack([data[f"plant::x[{i}][REAL]"] for i in (1, 2, 3)])
+    assert np.abs(x - reference_runs["jacobi"].trajectory.x).max() <= 1e-6  # the CSV prints 6 decimals
+    assert np.abs(x - reference_runs["gauss-seidel"].trajectory.x).max() > 1e-4  # ecos is Jacobi
+
+
+def test_ecospy_reproduces_the_jacobi_master_to_1e_9(ssp, reference_runs):
+    from ecospy import EcosSimulation
+    rows = []
+    with EcosSimulation(step_size=0.01, ssp_path=str(ssp)) as simulation:
+        simulation.init()
+        for k in range(601):
+            if k:
+                simulation.step(1)
+            rows.append([simulation.get_real(f"plant::x[{i}]") for i in (1, 2, 3)]
+                        + [simulation.get_real(f"reference::xr[{i}]") for i in (1, 2, 3)])
+        simulation.terminate()
+    rows = np.array(rows)
+    jacobi = reference_runs["jacobi"].trajectory
+    assert np.abs(rows[:, :3] - jacobi.x).max() <= 1e-9 and np.abs(rows[:, 3:] - jacobi.xr).max() <= 1e-9
+
+
+def test_libcosim_reproduces_the_jacobi_master_to_1e_9(ssp, reference_runs):
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    execution = CosimExecution.from_ssp_file(str(ssp), step_size=10_000_000)  # libcosim counts nanoseconds
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    plant = execution.slave_index_from_instance_name("plant")
+    names = {(v.name.decode() if isinstance(v.name, bytes) else v.name): v.reference
+             for v in execution.slave_variables(plant)}
+    references = [names[f"x[{i}]"] for i in (1, 2, 3)]
+    rows = []
+    for _ in range(600):
+        execution.step(1)
+        rows.append(observer.last_real_values(plant, references))
+    jacobi = reference_runs["jacobi"].trajectory
+    assert np.abs(np.array(rows) - jacobi.x[1:]).max() <= 1e-9
+
+
+def test_a_missing_package_is_named_through_the_fmi_logger(built, tmp_path):
+    import subprocess
+    # Debian's Python has no numpy: point the FMU at it
+    result = subprocess.run([str(ecos_cli()), "simulate", "--path", str(built["example1"]["plant"]), "--stopTime",
+                             "0.2", "--stepSize", "0.01", "-l", "debug"], cwd=tmp_path,
+                            env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "PYTHONHOME": "/usr"},
+                            capture_output=True, text=True, timeout=300)
+    assert "this FMU needs numpy and scipy" in result.stdout + result.stderr
+    assert "set PYTHONHOME and PYTHONPATH" in result.stdout + result.stderr
+
+
+# -- fmu-hinf check ----------------------------------------------------------------------
+
+def test_check_passes_on_the_built_fmus_and_the_ssp(built, ssp):
+    from fmu_hinf.check import check
+    for path in list(built["example2"].paths.values()) + [ssp]:
+        results = check(path)
+        assert results and all(result.passed for result in results), [r.line() for r in results if not r.passed]
+
+
+def test_check_fails_with_the_reason_on_a_duplicate_variable_name(built, tmp_path):
+    import zipfile
+    from fmu_hinf.check import check
+    broken = tmp_path / "Broken.fmu"
+    with zipfile.ZipFile(built["example1"]["plant"]) as source, zipfile.ZipFile(broken, "w") as target:
+        for item in source.infolist():
+            data = source.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'name="x0[1]"', b'name="A[1,1]"', 1)
+            target.writestr(item, data)
+    results = {result.name: result for result in check(broken)}
+    assert not results["validate_fmu"].passed and "not unique" in results["validate_fmu"].detail
+    assert not results["fmutool -check"].passed and "used by several variables" in results["fmutool -check"].detail
+
+
+def test_check_cli_exit_status(built, capsys):
+    from fmu_hinf.cli import main
+    assert main(["check", str(built["example1"]["plant"])]) == 0
+    assert "PASS  validate_fmu" in capsys.readouterr().out
+
+
+# -- fmu-hinf regress ----------------------------------------------------------------------
+
+def test_regress_passes_on_a_clean_checkout(capsys):
+    from fmu_hinf.cli import main
+    assert main(["regress"]) == 0
+    assert capsys.readouterr().out.count("passes") == 3
+
+
+def test_regress_fails_with_a_readable_report_when_a_reference_is_perturbed(tmp_path):
+    import shutil
+    from fmu_hinf.regress import REFERENCE_FOLDER, format_reports, regress
+    for path in REFERENCE_FOLDER.glob("example1.*"):
+        shutil.copy(path, tmp_path / path.name)
+    lines = (tmp_path / "example1.csv").read_text().splitlines()
+    header = [name.strip('"') for name in lines[0].split(",")]
+    column = header.index("x[1]")
+    row = lines[200].split(",")
+    row[column] = repr(float(row[column]) + 1e-6)
+    lines[200] = ",".join(row)
+    (tmp_path / "example1.csv").write_text("\n".join(lines) + "\n")
+    reports = regress(["example1"], folder=tmp_path)
+    text = format_reports(reports)
+    assert reports[0].failures >= 1
+    assert "example1: REGRESSED" in text and "FAIL  pinned x[1]     max |Δ| = 1e-06" in text
