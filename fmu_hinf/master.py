@@ -120,6 +120,12 @@ class Cosimulation:
                 else float("nan") for s in (1, 2, 3)]
 
 
+def _interface(scenario: Scenario) -> tuple:
+    """What fixes the FMUs' variable lists."""
+    return (scenario.plant.n, scenario.plant.nu, scenario.B3.shape, scenario.times.size,
+            tuple(scenario.disturbances[name].size for name in SIGNALS))
+
+
 class Master:
     """The four FMUs of a scenario, instantiated and connected, ready to run.
 
@@ -160,6 +166,24 @@ class Master:
         self._stage_refs = (ctypes.c_uint * 1)(self._stage_ref)
         self._stage_value = (ctypes.c_int * 1)()
         self.sizes = [s.disturbances[name].size for name in SIGNALS]
+
+    def reset(self, scenario=None) -> None:
+        """fmi2Reset every FMU, ready to initialise again — for a new task on the same FMUs.
+
+        ``scenario`` may replace the scenario as long as the FMUs fit it (the same
+        dimensions and number of samples): ρ, T1, h, the seed or the design
+        options may differ; the grid follows the new scenario.
+        """
+        if scenario is not None:
+            scenario = load_scenario(scenario)
+            if _interface(scenario) != _interface(self.scenario):
+                raise InputError("scenario", f"{scenario.name!r} does not fit the loaded FMUs (dimensions, number "
+                                 f"of samples or disturbance sizes differ); build FMUs for it")
+        for unit in self.units.values():
+            unit.fmu.reset()
+        if scenario is not None:
+            self.scenario = scenario
+            self.times = communication_grid(scenario)
 
     def initialize(self, seed: int | None = None, parameters: dict | None = None) -> None:
         """Initialise every FMU; ``parameters`` maps a role to ``{name: value}`` set during initialization."""

@@ -12,6 +12,7 @@ from fmpy.util import read_csv
 
 from conftest import EXAMPLES
 from fmu_hinf.engine import simulate
+from fmu_hinf.errors import InputError
 from fmu_hinf.master import CosimulationError, Master, run_cosimulation
 from fmu_hinf.scenario import load_scenario
 
@@ -114,3 +115,17 @@ def test_unknown_ordering_is_named(built):
     with pytest.raises(InputError) as info:
         run_cosimulation("example1", fmus=built["example1"], ordering="random")
     assert info.value.field == "ordering"
+
+
+def test_reset_reruns_the_same_fmus_as_a_fresh_run_and_refuses_a_scenario_they_do_not_fit(built):
+    fresh = run_cosimulation("example1", fmus=built["example1"], seed=5)
+    with Master("example1", built["example1"]) as master:
+        master.initialize(3)
+        master.run()
+        master.reset()
+        master.initialize(5)
+        again, _ = master.run()
+        assert np.array_equal(again.x, fresh.trajectory.x) and np.array_equal(again.u, fresh.trajectory.u)
+        with pytest.raises(InputError, match="does not fit the loaded FMUs") as error:
+            master.reset("example2")
+        assert error.value.field == "scenario"
