@@ -179,6 +179,41 @@ def _regress(args) -> int:
     return 1 if any(report.failures for report in reports) else 0
 
 
+def _sweep(args) -> int:
+    from tqdm import tqdm
+
+    from .scenario import load_scenario
+    from .sweep import expand, parse_grid, run_sweep, summarise, write_plots, write_table
+
+    scenario = load_scenario(args.scenario)
+    grid = parse_grid(args.grid or [])
+    folder = args.output or f"results/sweep-{scenario.name}"
+    os.makedirs(folder, exist_ok=True)
+    total = len(expand(grid, args.seeds))
+    with tqdm(total=total, desc=f"sweep ({args.backend})", unit="task", disable=not sys.stderr.isatty(),
+              file=sys.stderr) as bar:
+        rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
+                         workers=args.workers, folder=args.fmus, progress=bar.update)
+    table = write_table(rows, os.path.join(folder, "sweep.csv"))
+    plots = write_plots(rows, grid, folder) if grid and not args.no_plots else []
+    summary = summarise(rows, grid)
+    if args.json:
+        print_json({"table": str(table), "plots": plots, "points": summary})
+        return 0
+    print(f"{scenario.name}: {len(rows)} tasks ({len(summary)} grid points × {args.seeds} seeds), "
+          f"backend {args.backend}, scheduler {args.scheduler}")
+    names = list(grid)
+    print("  " + "".join(f"{name:>10}" for name in names) + "  feasible   mean RMS |e| by stage (1 | 2 | 3)")
+    for point in summary:
+        rms = " | ".join(f"{value:.4g}" for value in point["mean_rms_e"])
+        line = "".join(f"{point['parameters'][name]!s:>10}" for name in names)
+        print(f"  {line}  {point['feasible']:>3}/{point['tasks']:<4}  {rms if point['feasible'] else point['reason']}")
+    print(f"  table      {table}")
+    for path in plots:
+        print(f"  figure     {path}")
+    return 0
+
+
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rho", type=float, help="attenuation level (default: the scenario's)")
     parser.add_argument("--method", choices=("riccati", "lmi"), help="synthesis route (default: the scenario's)")
@@ -231,6 +266,24 @@ def build_parser() -> argparse.ArgumentParser:
     regress.add_argument("--update", action="store_true", help="re-baseline: overwrite the references")
     regress.add_argument("--scenario", action="append", help="only this built-in scenario (repeatable)")
     regress.set_defaults(handler=_regress)
+
+    sweep = commands.add_parser("sweep", help="grid × seeds on dask.distributed: one table row per task, plots")
+    sweep.add_argument("scenario", help="built-in name or a TOML file")
+    sweep.add_argument("--grid", action="append", metavar="NAME=V1,V2,…",
+                       help="a swept field (repeatable): rho, T1, tN, h, discount, margin, estimator, method, theorem3")
+    sweep.add_argument("--seeds", type=int, default=1, help="seeds per grid point, from the scenario's seed on")
+    sweep.add_argument("--backend", choices=("engine", "cosim"), default="engine",
+                       help="engine: the numpy engine; cosim: the four FMUs through the fmpy master")
+    sweep.add_argument("--scheduler", default="local",
+                       help="local (a LocalCluster, default), serial (this process) or a scheduler address "
+                            "such as tcp://host:8786")
+    sweep.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                       help="LocalCluster worker processes (default: the number of cores)")
+    sweep.add_argument("-o", "--output", help="results folder (default: results/sweep-SCENARIO)")
+    sweep.add_argument("--fmus", default="fmu-build/sweep", help="where the driver builds the FMU sets (cosim)")
+    sweep.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    sweep.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    sweep.set_defaults(handler=_sweep)
 
     montecarlo = commands.add_parser("montecarlo", help="many-path Monte Carlo: stage-wise errors and both sides of (★)")
     montecarlo.add_argument("scenario", help="built-in name or a TOML file")
