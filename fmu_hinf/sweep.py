@@ -290,6 +290,28 @@ def local_cluster(workers: int):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
 
 
+def _check_scheduler(scheduler: str) -> None:
+    if scheduler in ("local", "serial"):
+        return
+    from distributed.comm.addressing import parse_address, parse_host_port
+    try:
+        scheme, location = parse_address(scheduler)
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(location)
+    except ValueError as error:
+        raise InputError("scheduler", f"{scheduler!r} is neither 'local', 'serial' nor the address of a dask "
+                         f"scheduler such as tcp://host:8786 ({error})") from None
+
+
+def _client(cluster_or_address):
+    """A dask Client; a scheduler that does not answer is the user's error, named as such."""
+    from distributed import Client
+    try:
+        return Client(cluster_or_address)
+    except (OSError, TimeoutError) as error:
+        raise InputError("scheduler", f"no dask scheduler answered at {cluster_or_address}: {error}") from None
+
+
 class _DesignFailed(Exception):
     """The grid point has no design; its reason is the row's reason."""
 
@@ -330,13 +352,15 @@ def run_sweep(scenario, grid: dict, seeds: int, *, backend: str = "engine", sche
         raise InputError("seeds", f"must be at least 1, got {seeds}")
     if scheduler == "local" and workers < 1:
         raise InputError("workers", f"must be at least 1, got {workers}")
+    _check_scheduler(scheduler)
     tasks = expand(grid, seeds, scenario.seed)
     for task in tasks:  # a bad value is the user's error, not a row
         task_scenario(scenario, task.parameters, task.seed)
     data = scenario.to_dict()
-    fmu_sets = build_fmu_sets(scenario, tasks, folder) if backend == "cosim" else None
+    build = lambda: build_fmu_sets(scenario, tasks, folder) if backend == "cosim" else None  # noqa: E731
     points = {point_key(task.parameters): task.parameters for task in tasks}
     if scheduler == "serial":
+        fmu_sets = build()
         designs = {key: design_point(data, parameters) for key, parameters in points.items()}
         rows = []
         for task in tasks:
@@ -344,10 +368,11 @@ def run_sweep(scenario, grid: dict, seeds: int, *, backend: str = "engine", sche
             if progress:
                 progress(1)
         return rows
-    from distributed import Client, as_completed
+    from distributed import as_completed
     cluster = local_cluster(workers) if scheduler == "local" else None
     try:
-        with Client(cluster if cluster is not None else scheduler) as client:
+        with _client(cluster if cluster is not None else scheduler) as client:
+            fmu_sets = build()  # after connecting: an unreachable scheduler fails before the build
             shared_data = client.scatter(data, broadcast=True)
             shared_sets = client.scatter(fmu_sets, broadcast=True) if fmu_sets else None
             designs = {key: client.submit(design_point, shared_data, parameters, pure=False)

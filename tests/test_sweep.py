@@ -71,6 +71,17 @@ def test_bad_values_fail_the_sweep_up_front_not_as_rows():
     assert error.value.field == "backend"
 
 
+def test_a_bad_or_unreachable_scheduler_is_named(tmp_path):
+    with pytest.raises(InputError, match="address of a dask scheduler") as error:
+        run_sweep("example1", {}, 1, scheduler="localhost")
+    assert error.value.field == "scheduler"
+    import dask
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}), \
+            pytest.raises(InputError, match="no dask scheduler answered") as error:
+        run_sweep("example1", {}, 1, backend="cosim", scheduler="tcp://127.0.0.1:1", folder=tmp_path)
+    assert error.value.field == "scheduler" and not any(tmp_path.iterdir())  # refused before building FMUs
+
+
 def test_infeasible_grid_point_is_a_row_with_its_reason():
     rows = run_sweep("example1", {"rho": [0.05, 1.0]}, 2, scheduler="serial")
     failed, feasible = rows[:2], rows[2:]
