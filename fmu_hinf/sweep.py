@@ -57,12 +57,16 @@ def parse_grid(specs: list[str]) -> dict:
         name = name.strip()
         if name not in PARAMETERS:
             raise InputError("grid", f"cannot sweep {name!r}; choose from {', '.join(PARAMETERS)}")
+        if name in grid:
+            raise InputError(f"grid.{name}", "given twice; list all its values in one name=v1,v2,…")
         if not values:
             raise InputError(f"grid.{name}", "needs values: name=v1,v2,…")
         try:
             grid[name] = [PARAMETERS[name](value.strip()) for value in values.split(",")]
         except ValueError:
             raise InputError(f"grid.{name}", f"values must be of type {PARAMETERS[name].__name__}: {values}") from None
+        if len(set(grid[name])) < len(grid[name]):
+            raise InputError(f"grid.{name}", f"a value appears twice: {values}")
     return grid
 
 

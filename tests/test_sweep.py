@@ -35,9 +35,10 @@ def cluster():
 def test_parse_grid_types_and_errors():
     assert parse_grid(["rho=0.8, 0.9", "T1=2,3", "method=lmi,riccati"]) == {
         "rho": [0.8, 0.9], "T1": [2.0, 3.0], "method": ["lmi", "riccati"]}
-    for spec, field in (("gamma=1", "grid"), ("rho=", "grid.rho"), ("rho=0.8,x", "grid.rho")):
+    for specs, field in ((["gamma=1"], "grid"), (["rho="], "grid.rho"), (["rho=0.8,x"], "grid.rho"),
+                         (["rho=0.8,0.80"], "grid.rho"), (["T1=2", "T1=3"], "grid.T1")):
         with pytest.raises(InputError) as error:
-            parse_grid([spec])
+            parse_grid(specs)
         assert error.value.field == field
 
 
