@@ -76,6 +76,15 @@ def as_positive(field: str, value, *, allow_zero: bool = False) -> float:
     return number
 
 
+def as_count(field: str, value, minimum: int = 1) -> int:
+    """Return ``value`` as an int ≥ ``minimum`` (a number of paths, a chunk size, …)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise InputError(field, f"expected a whole number, got {value!r}")
+    if value < minimum:
+        raise InputError(field, f"must be at least {minimum}, got {value}")
+    return int(value)
+
+
 def symmetric_tolerance(matrix: np.ndarray) -> float:
     """Absolute tolerance for symmetry and definiteness tests on ``matrix``."""
     return 1e-10 * max(1.0, float(np.abs(matrix).max()))

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import as_count
 from .control import Gains, HybridController, stage_at
 from .disturbances import SIGNALS
 from .scenario import Scenario, load_scenario
@@ -52,10 +53,12 @@ class Inputs:
 
 
 def exogenous_inputs(scenario: Scenario, times: np.ndarray, paths: int = 1, *, seed: int | None = None,
-                     first_path: int = 0, antithetic: bool = False) -> Inputs:
-    """Brownian increments and disturbances for paths ``first_path …`` (the master uses the same)."""
+                     first_path: int = 0, antithetic: bool = False, dW_out: np.ndarray | None = None) -> Inputs:
+    """Brownian increments and disturbances for paths ``first_path …`` (the master uses the same).
+
+    ``dW_out``: a (paths, K) buffer for the increments (see `brownian_increments`)."""
     seed = scenario.seed if seed is None else seed
-    dW = brownian_increments(seed, np.diff(times), paths, first_path=first_path, antithetic=antithetic)
+    dW = brownian_increments(seed, np.diff(times), paths, first_path=first_path, antithetic=antithetic, out=dW_out)
     starts = times[:-1]
     v = {}
     for name in SIGNALS:
@@ -223,6 +226,7 @@ def simulate(scenario, paths: int = 1, *, seed: int | None = None, scheme: str |
     ``paths`` and ``first_path`` are (see :mod:`fmu_hinf.streams`).
     """
     scenario = load_scenario(scenario)
+    paths, first_path = as_count("paths", paths), as_count("first_path", first_path, minimum=0)
     times = communication_grid(scenario)
     inputs = exogenous_inputs(scenario, times, paths, seed=seed, first_path=first_path, antithetic=antithetic)
     controller = HybridController.for_scenario(scenario, gains)

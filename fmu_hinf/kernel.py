@@ -41,7 +41,7 @@ def _kernel(x0, xr, h, stage, Kx, ur, A, B, A1, drift_bias, diffusion_bias, dW, 
             second_moments, threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz):  # pragma: no cover - compiled
     n, nu = A.shape[0], B.shape[1]
     steps = h.size
-    paths = dW.shape[1]
+    paths = dW.shape[0]
     per_thread = (paths + threads - 1) // threads
     for thread in numba.prange(threads):
         start, stop = thread * per_thread, min(paths, (thread + 1) * per_thread)
@@ -143,7 +143,7 @@ def _kernel(x0, xr, h, stage, Kx, ur, A, B, A1, drift_bias, diffusion_bias, dW, 
                 # Euler–Maruyama, plus ½ A1 g (ΔW² − h) for Milstein
                 for i in range(n):
                     for p in range(width):
-                        e[i, p] = x[i, p] + drift[i, p] * step + g[i, p] * dW[k, block_start + p]
+                        e[i, p] = x[i, p] + drift[i, p] * step + g[i, p] * dW[block_start + p, k]
                     if milstein:
                         for p in range(width):
                             work[0, p] = 0.0
@@ -152,7 +152,7 @@ def _kernel(x0, xr, h, stage, Kx, ur, A, B, A1, drift_bias, diffusion_bias, dW, 
                             for p in range(width):
                                 work[0, p] += weight * g[j, p]
                         for p in range(width):
-                            increment = dW[k, block_start + p]
+                            increment = dW[block_start + p, k]
                             e[i, p] += 0.5 * work[0, p] * (increment * increment - step)
                 for i in range(n):
                     for p in range(width):
@@ -184,13 +184,13 @@ def accumulate(*, x0, xr, h, stage, Kx, ur, A, B, A1, drift_bias, diffusion_bias
                second_moments=True, threads=None):
     """Run the kernel; returns (integrals, z_tN, z_T1, final_x2, sum_z, sum_zz) like the Accumulator.
 
-    ``dW`` has shape (steps, paths) (paths contiguous); ``xr`` (steps+1, n) is
+    ``dW`` has shape (paths, steps), as drawn (a block's rows stay in cache); ``xr`` (steps+1, n) is
     the common reference; ``Kx`` (3, nu, n) the plant-state gain per stage and
     ``ur`` (steps, nu) the reference part of u per step.
     """
     kernel = _get_kernel()
     threads = threads or numba.get_num_threads()
-    steps, paths = dW.shape
+    paths, steps = dW.shape
     n = A.shape[0]
     integrals = np.zeros((5, paths, 3))
     z_tN = np.zeros((paths, 2 * n))

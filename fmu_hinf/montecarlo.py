@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import as_count
 from .control import Gains, HybridController, stage_at
 from .design import Design
 from .disturbances import SIGNALS
@@ -108,7 +109,7 @@ def _kernel_block(scenario: Scenario, design: Design, times: np.ndarray, xr: np.
     return kernel.accumulate(
         x0=plant.x0, xr=xr, h=np.diff(times), stage=stages, Kx=gains[:, :, :n], ur=ur, A=plant.A, B=plant.B,
         A1=plant.A1, drift_bias=inputs.v["v1"] @ plant.B1.T, diffusion_bias=inputs.v["v2"] @ plant.B2.T,
-        dW=inputs.dW.T, Q=scenario.Q, R=scenario.R, v2_sum=(v * v).sum(axis=1), milstein=scheme == "milstein",
+        dW=inputs.dW, Q=scenario.Q, R=scenario.R, v2_sum=(v * v).sum(axis=1), milstein=scheme == "milstein",
         second_moments=second_moments)
 
 
@@ -139,6 +140,7 @@ def run_monte_carlo(scenario, paths: int, *, seed: int | None = None, scheme: st
     scheme = scheme or scenario.scheme
     if engine not in ENGINES:
         raise InputError("engine", f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    paths, chunk = as_count("paths", paths), as_count("chunk", chunk)
     fast = engine == "numba" or (engine == "auto" and kernel.available() and kernel_supports(scenario))
     if fast and not kernel_supports(scenario):
         raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")
@@ -152,9 +154,12 @@ def run_monte_carlo(scenario, paths: int, *, seed: int | None = None, scheme: st
     per_path = {name: [] for name in Accumulator.QUANTITIES}
     z_tN, z_T1, final_x2 = [], [], []
     xr_common = None
+    # the kernel is done with a chunk's increments when it returns, so the chunks share one buffer
+    dW_buffer = np.empty((min(chunk, paths), steps)) if fast else None
     for first in range(0, paths, chunk):
         block = min(chunk, paths - first)
-        inputs = exogenous_inputs(scenario, times, block, seed=seed, first_path=first, antithetic=antithetic)
+        inputs = exogenous_inputs(scenario, times, block, seed=seed, first_path=first, antithetic=antithetic,
+                                  dW_out=None if dW_buffer is None else dW_buffer[:block])
         if fast:
             if xr_common is None:
                 xr_common = common_reference(scenario, times, inputs)

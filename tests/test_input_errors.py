@@ -154,3 +154,20 @@ def test_toml_file_round_trip(tmp_path):
     path = tmp_path / "copy.toml"
     path.write_text("\n".join(lines))
     assert load_scenario(path).to_dict() == {**source, "name": "example1"}
+
+
+@pytest.mark.parametrize("keywords, field, reason", [
+    ({"paths": 0}, "paths", "at least 1"), ({"paths": 2.5}, "paths", "whole number"),
+    ({"paths": 10, "chunk": 0}, "chunk", "at least 1")])
+def test_monte_carlo_path_counts(keywords, field, reason):
+    from fmu_hinf.montecarlo import run_monte_carlo
+    with pytest.raises(InputError, match=reason) as info:
+        run_monte_carlo("example1", **keywords)
+    assert info.value.field == field
+
+
+def test_simulate_path_count():
+    from fmu_hinf.engine import simulate
+    with pytest.raises(InputError, match="at least 0") as info:
+        simulate("example1", 2, first_path=-1)
+    assert info.value.field == "first_path"

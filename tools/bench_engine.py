@@ -8,9 +8,10 @@ Compares, on the same closed loop and the same Brownian increments:
   * the vectorised numpy driver (the reference implementation);
   * a straightforward per-path Python loop over the same step functions;
   * sdeint (itoEuler, handed our increments), if it is installed;
-and reports the cost of drawing the increments themselves (one numpy
-Generator per path, derived from the run's SeedSequence — the reproducibility
-contract). Nothing here is asserted.
+and reports the cost of drawing the increments themselves: one stream per
+path, derived from the run's SeedSequence (the reproducibility contract),
+drawn by the compiled streams, and by a numpy Generator per path (the same
+numbers). Nothing here is asserted.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from fmu_hinf.design import design_scenario
 from fmu_hinf.engine import common_reference, communication_grid, exogenous_inputs, simulate
 from fmu_hinf.montecarlo import _kernel_block, run_monte_carlo
 from fmu_hinf.scenario import load_scenario
+from fmu_hinf.streams import brownian_increments
 
 
 def rate(path_steps: float, seconds: float) -> float:
@@ -48,6 +50,15 @@ def measure(paths: int, loop_paths: int) -> dict:
     started = time.perf_counter()
     inputs = exogenous_inputs(scenario, times, paths)
     report["increments_only"] = rate(paths * steps, time.perf_counter() - started)
+    buffer = np.empty_like(inputs.dW)
+    buffer.fill(0.0)  # touched: what the driver's reused buffer costs after its first chunk
+    started = time.perf_counter()
+    brownian_increments(scenario.seed, np.diff(times), paths, out=buffer)
+    report["increments_only_reused_buffer"] = rate(paths * steps, time.perf_counter() - started)
+    numpy_paths = min(paths, 20_000)
+    started = time.perf_counter()
+    brownian_increments(scenario.seed, np.diff(times), numpy_paths, compiled=False)
+    report["increments_numpy_generators"] = rate(numpy_paths * steps, time.perf_counter() - started)
     xr = common_reference(scenario, times, inputs)
     for second_moments in (True, False):
         started = time.perf_counter()
@@ -55,7 +66,6 @@ def measure(paths: int, loop_paths: int) -> dict:
         key = "kernel_only" + ("" if second_moments else "_without_second_moments")
         report[key] = rate(paths * steps, time.perf_counter() - started)
 
-    numpy_paths = min(paths, 20_000)
     started = time.perf_counter()
     run_monte_carlo(scenario, numpy_paths, design=design, engine="numpy", chunk=numpy_paths)
     report["numpy_vectorised"] = rate(numpy_paths * steps, time.perf_counter() - started)
@@ -118,7 +128,9 @@ def main() -> None:
             ("numpy vectorised driver (reference)", "numpy_vectorised"),
             ("per-path Python loop, same step functions", "per_path_loop"),
             ("sdeint itoEuler, per path", "sdeint"),
-            ("drawing the increments only (numpy Generator per path)", "increments_only")]
+            ("drawing the increments only (compiled streams, fresh array)", "increments_only"),
+            ("drawing the increments only (compiled streams, reused buffer)", "increments_only_reused_buffer"),
+            ("drawing the increments only (a numpy Generator per path)", "increments_numpy_generators")]
     for label, key in rows:
         value = report[key]
         if value is None:
