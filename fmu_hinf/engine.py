@@ -217,6 +217,17 @@ class Trajectories:
         return self.x - self.xr
 
 
+def stage_rms_e(t: np.ndarray, e: np.ndarray, stage: np.ndarray) -> list[float]:
+    """RMS |e| on each stage of one path, left-point rule (the zero-order hold's); NaN for a stage with no step.
+
+    ``t`` (K+1,), ``e`` (K+1, n), ``stage`` (K,).
+    """
+    h = np.diff(t)
+    weighted = (e[:-1] ** 2).sum(axis=1) * h
+    return [float(np.sqrt(weighted[stage == s].sum() / h[stage == s].sum())) if np.any(stage == s)
+            else float("nan") for s in (1, 2, 3)]
+
+
 def simulate(scenario, paths: int = 1, *, seed: int | None = None, scheme: str | None = None,
              first_path: int = 0, antithetic: bool = False, gains: Gains | None = None,
              control_delay: int = 0) -> Trajectories:

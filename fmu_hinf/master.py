@@ -32,7 +32,7 @@ import numpy as np
 from .build import BuiltFmus, ensure_fmus
 from .control import stage_at
 from .disturbances import SIGNALS
-from .engine import communication_grid, exogenous_inputs
+from .engine import communication_grid, exogenous_inputs, stage_rms_e
 from .errors import InputError
 from .fmi import Unit
 from .scenario import Scenario, load_scenario
@@ -113,11 +113,7 @@ class Cosimulation:
 
     def stage_rms_e(self) -> list[float]:
         """RMS |e| per stage (left-point rule over the recorded steps)."""
-        tr = self.trajectory
-        h = np.diff(tr.t)
-        e2 = (tr.e[:-1] ** 2).sum(axis=1)
-        return [float(np.sqrt((e2 * h)[tr.stage == s].sum() / h[tr.stage == s].sum())) if np.any(tr.stage == s)
-                else float("nan") for s in (1, 2, 3)]
+        return stage_rms_e(self.trajectory.t, self.trajectory.e, self.trajectory.stage)
 
 
 def _interface(scenario: Scenario) -> tuple:

@@ -175,12 +175,10 @@ def _engine_row(scenario: Scenario, design) -> dict:
 
 def _path_statistics(scenario, t, x, xr, u, v, stage, design) -> dict:
     """Per-stage RMS |e| and both sides of (★) on stages 2 and 3 along one path (left-point rule)."""
+    from .engine import stage_rms_e
     h = np.diff(t)
     e = (x - xr)[:-1]
-    row = {}
-    for s in (1, 2, 3):
-        mask = stage == s
-        row[f"rms_e_{s}"] = float(np.sqrt(((e[mask] ** 2).sum(axis=1) * h[mask]).sum() / h[mask].sum()))
+    row = {f"rms_e_{s}": value for s, value in zip((1, 2, 3), stage_rms_e(t, x - xr, stage))}
     z = np.concatenate([x, xr], axis=1)
     effort = design.stage3.objective == "effort"
     for s, P in ((2, design.P2), (3, design.P3)):
