@@ -1,11 +1,75 @@
-"""fmu-hinf: hybrid, partially data-driven H∞ tracking control of linear Itô systems.
+"""fmu-hinf: hybrid, partially data-driven H∞ tracking control of linear Itô systems, as FMUs.
 
-Layer 1 (numerics) lives in this package's modules; the FMU sources are in
-``fmus/`` beside it, the fmpy master in :mod:`fmu_hinf.master`, the command
-line in :mod:`fmu_hinf.cli`.
+The controller observes a reference whose dynamics are unknown, estimates
+them from the samples (Theorem 1), and tracks it with a certified
+state-feedback gain (Theorem 2), then a certified error-feedback gain
+(Theorem 3). This package designs those gains, simulates the closed loop
+(many paths, exact moments), builds the plant, the reference, a noise source
+and the controller as FMI 2.0 co-simulation FMUs, runs them with an fmpy
+master, and exports them as an SSP for other tools.
+
+A session in Python:
+
+>>> import fmu_hinf
+>>> scenario = fmu_hinf.load_scenario("example1")
+>>> design = fmu_hinf.design_scenario(scenario)
+>>> round(float(design.K3[0, 0]), 4)
+-0.5027
+>>> run = fmu_hinf.simulate(scenario, paths=10)
+>>> run.x.shape
+(10, 601, 1)
+
+The layers, bottom to top (each imports only from those below it, which the
+test suite enforces): ``core`` (validated data and shared facts),
+``synthesis`` and ``fmu`` (interfaces, slave base, build), ``dynamics`` (the
+plant step and the hybrid law), ``analysis`` (the closed loop and its
+executors), ``cosim`` (host side), ``interop`` (SSP, checks, regression) and
+``app`` (command line, scenario files, reports, sweeps).
 """
 
-from .errors import InputError
+from __future__ import annotations
 
-__version__ = "0.1.0"
-__all__ = ["InputError", "__version__"]
+import importlib
+
+__version__ = "0.2.0"
+
+_PUBLIC = {
+    "load_scenario": "app.scenario_files",
+    "builtin_scenarios": "app.scenario_files",
+    "Scenario": "core.scenario",
+    "DesignOptions": "core.options",
+    "design_scenario": "synthesis.pipeline",
+    "Design": "synthesis.pipeline",
+    "simulate": "analysis.engine",
+    "Trajectory": "analysis.trajectory",
+    "run_monte_carlo": "analysis.montecarlo",
+    "exact_moments": "analysis.moments",
+    "scheme_moments": "analysis.moments",
+    "closed_loop": "analysis.closed_loop",
+    "build_fmus": "fmu.build",
+    "run_cosimulation": "cosim.master",
+    "export_ssp": "interop.ssp",
+    "FmuHinfError": "core.errors",
+    "InputError": "core.errors",
+    "NumericalError": "core.errors",
+    "CertificateError": "core.errors",
+    "BuildError": "core.errors",
+    "CosimulationError": "core.errors",
+    "EstimationWarning": "core.errors",
+}
+"""Public name → the module (below this package) that defines it."""
+
+__all__ = sorted(_PUBLIC) + ["__version__"]
+
+
+def __getattr__(name: str):
+    # names load on first use: an FMU imports a few modules of this package, never the whole API
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(f"{__name__}.{_PUBLIC[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -1,13 +1,13 @@
-"""Shared fixtures: the built-in scenarios and their augmented systems."""
+"""Shared fixtures: the built-in scenarios, their augmented systems and designs, and built FMUs."""
 
 import warnings
 
 import numpy as np
 import pytest
 
-from fmu_hinf.estimation import estimate_difference
-from fmu_hinf.scenario import load_scenario
-from fmu_hinf.systems import AugmentedSystem
+from fmu_hinf.app.scenario_files import load_scenario
+from fmu_hinf.core.estimation import estimate_difference
+from fmu_hinf.core.systems import AugmentedSystem
 
 EXAMPLES = ("example1", "example2", "example3")
 
@@ -19,8 +19,19 @@ def augmented(name: str) -> AugmentedSystem:
 
 
 @pytest.fixture(scope="session")
+def scenarios():
+    return {name: load_scenario(name) for name in EXAMPLES}
+
+
+@pytest.fixture(scope="session")
 def systems():
     return {name: augmented(name) for name in EXAMPLES}
+
+
+@pytest.fixture(scope="session")
+def designs(scenarios):
+    from fmu_hinf.synthesis.pipeline import design_scenario
+    return {name: design_scenario(scenario) for name, scenario in scenarios.items()}
 
 
 @pytest.fixture(autouse=True)
@@ -37,7 +48,7 @@ def random_stable(n: int, rng: np.random.Generator, margin: float = 0.5) -> np.n
 
 
 @pytest.fixture(scope="session")
-def built(tmp_path_factory):
+def built(tmp_path_factory, scenarios):
     """The four FMUs of each built-in example, built once per test session."""
-    from fmu_hinf.build import build_fmus
-    return {name: build_fmus(name, tmp_path_factory.mktemp(name)) for name in EXAMPLES}
+    from fmu_hinf.fmu.build import build_fmus
+    return {name: build_fmus(scenario, tmp_path_factory.mktemp(name)) for name, scenario in scenarios.items()}

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from fmu_hinf.certificates import certify, certify_theorem2, certify_theorem3
-from fmu_hinf.scenario import load_scenario
+from fmu_hinf.synthesis.certificates import certify, certify_theorem2, certify_theorem3
+from fmu_hinf.app.scenario_files import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +48,18 @@ def test_a_non_symmetric_or_indefinite_P_fails(systems):
     assert not certify(inequality, [[1.0, 0.0], [0.0, -1.0]], 0.9).passed
 
 
-def test_tolerance_is_relative_to_the_data_scale(systems, paper):
-    small = certify_theorem2(systems["example1"], paper["P2"], 0.9)
-    large = certify_theorem2(systems["example1"], 1e3 * paper["P2"], 40.0)
-    assert large.scale > 100 * small.scale
-    assert large.tolerance / small.tolerance == pytest.approx(large.scale / small.scale)
+@pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+def test_the_verdict_near_the_boundary_does_not_depend_on_the_data_scale(systems, scale):
+    # H(cP; cQ, ρ√c) = c H(P; Q, ρ): a certificate's tolerance must scale with the data, so a P whose
+    # λmax(H) is half the tolerance passes and one at twice the tolerance fails at every scale
+    from fmu_hinf.core.systems import DissipationInequality
+    from fmu_hinf.synthesis.riccati import solve_riccati
+    base = systems["example1"].theorem2()
+    solution = solve_riccati(base, 0.9, margin=0.0)
+    tolerance = 1e-9 * max(np.linalg.norm(term, 2) for term in base.terms(solution.P, 0.9))
+    for factor, passes in ((0.5, True), (2.0, False)):
+        shifted = base.Q + factor * tolerance * np.eye(2)
+        inequality = DissipationInequality(base.A, base.A1, base.B1, base.B2, scale * shifted, base.B, scale * base.R)
+        certificate = certify(inequality, scale * solution.P, 0.9 * np.sqrt(scale))
+        assert certificate.passed is passes, (factor, certificate.summary())
+        assert certificate.max_eig_H == pytest.approx(scale * factor * tolerance, rel=0.05)

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from fmu_hinf.disturbances import parse_signal
-from fmu_hinf.errors import InputError
+from fmu_hinf.app.scenario_files import load_scenario, scenario_from_dict, scenario_to_dict
+from fmu_hinf.core.errors import InputError
+from fmu_hinf.core.signals import parse_signal
 
 TIMES = np.linspace(0.0, 2.0, 201)
 
@@ -32,18 +33,33 @@ def test_square_has_its_duty_cycle():
     assert set(np.unique(values)) == {-1.0, 1.0}
 
 
-def test_table_from_csv_interpolates_linearly(tmp_path):
-    (tmp_path / "v.csv").write_text("time,a,b\n0,0,10\n1,2,10\n2,2,0\n")
-    signal = parse_signal("v1", {"kind": "table", "file": "v.csv"}, 2, tmp_path)
-    values = signal.values(np.array([0.5, 1.5, 3.0]))
-    assert np.allclose(values, [[1.0, 10.0], [2.0, 5.0], [2.0, 0.0]])
+def scenario_with_v3_table(tmp_path, table: str):
+    """Example 2 with B3 = I (three reference disturbances) and v3 read from a CSV file beside its scenario file."""
+    (tmp_path / "v.csv").write_text(table)
+    data = scenario_to_dict(load_scenario("example2"))
+    data["reference"]["B3"] = np.eye(3).tolist()
+    data["disturbances"]["v3"] = {"kind": "table", "file": "v.csv"}
+    return scenario_from_dict(data, source=tmp_path / "scenario.toml")
+
+
+def test_table_from_csv_beside_the_scenario_file_interpolates_linearly(tmp_path):
+    scenario = scenario_with_v3_table(tmp_path, "time,a,b,c\n0,0,10,1\n1,2,10,1\n2,2,0,1\n")
+    values = scenario.disturbances["v3"].values(np.array([0.5, 1.5, 3.0]))
+    assert np.allclose(values, [[1.0, 10.0, 1.0], [2.0, 5.0, 1.0], [2.0, 0.0, 1.0]])
 
 
 def test_table_with_the_wrong_number_of_columns_is_named(tmp_path):
-    (tmp_path / "v.csv").write_text("0,1\n1,2\n")
     with pytest.raises(InputError) as info:
-        parse_signal("v1", {"kind": "table", "file": "v.csv"}, 2, tmp_path)
-    assert info.value.field == "disturbances.v1.values"
+        scenario_with_v3_table(tmp_path, "0,1\n1,2\n")
+    assert info.value.field == "disturbances.v3.values"
+
+
+def test_an_unreadable_table_file_is_named(tmp_path):
+    data = scenario_to_dict(load_scenario("example2"))
+    data["disturbances"]["v3"] = {"kind": "table", "file": "missing.csv"}
+    with pytest.raises(InputError, match="cannot read table") as info:
+        scenario_from_dict(data, source=tmp_path / "scenario.toml")
+    assert info.value.field == "disturbances.v3.file"
 
 
 def test_band_limited_noise_is_seeded_per_path_and_has_its_intensity():

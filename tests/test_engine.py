@@ -1,85 +1,80 @@
-"""The many-path driver: grid, stages, replay, reproducibility, and the compiled kernel."""
+"""The numpy engine: grid, stages, replay, reproducibility, and the compiled kernel as an executor of the same loop."""
 
 import numpy as np
 import pytest
 
-from fmu_hinf.control import stage_at
-from fmu_hinf.engine import communication_grid, simulate
-from fmu_hinf.montecarlo import run_monte_carlo
-from fmu_hinf.scenario import load_scenario
-from fmu_hinf.streams import brownian_increments
+from fmu_hinf.analysis.engine import simulate
+from fmu_hinf.analysis.montecarlo import run_monte_carlo
+from fmu_hinf.analysis.noise import brownian_increments
+from fmu_hinf.dynamics.controller import Gains, stage_at
 
 
-@pytest.fixture(scope="module")
-def example1_design():
-    from fmu_hinf.design import design_scenario
-    return design_scenario("example1")
-
-
-def test_grid_lands_on_every_event_and_shortens_instead_of_skipping():
-    scenario = load_scenario("example1").replace(h=0.03, T1=3.01)
-    grid = communication_grid(scenario)
+def test_grid_lands_on_every_event_and_shortens_instead_of_skipping(scenarios):
+    scenario = scenarios["example1"].replace(h=0.03, T1=3.01)
+    grid = scenario.grid()
     for event in list(scenario.times) + [scenario.T1, scenario.Tf]:
         assert np.any(grid == event), event
     steps = np.diff(grid)
     assert steps.max() <= 0.03 + 1e-12 and steps.min() > 0
 
 
-def test_stage_boundaries_are_grid_points_and_stages_switch_there():
-    scenario = load_scenario("example2")
-    run = simulate(scenario, 2)
+def test_stage_boundaries_are_grid_points_and_stages_switch_there(scenarios, designs):
+    scenario = scenarios["example2"]
+    run = simulate(scenario, 2, gains=Gains(designs["example2"].K2, designs["example2"].K3))
     first2 = np.argmax(run.stage == 2)
     first3 = np.argmax(run.stage == 3)
     assert run.t[first2] == scenario.tN and run.t[first3] == scenario.T1
     assert set(run.stage[:first2]) == {1} and set(run.stage[first2:first3]) == {2} and set(run.stage[first3:]) == {3}
 
 
-def test_stage_one_replays_the_samples_and_applies_no_control():
-    scenario = load_scenario("example3")
-    run = simulate(scenario, 1)
+def test_stage_one_replays_the_samples_and_applies_no_control(scenarios, designs):
+    scenario = scenarios["example3"]
+    run = simulate(scenario, 1, gains=Gains(designs["example3"].K2, designs["example3"].K3))
     at_samples = np.searchsorted(run.t, scenario.times)
     assert np.array_equal(run.xr[0, at_samples].T, scenario.Xr)
     assert np.all(run.u[0, run.stage == 1] == 0)
 
 
-def test_control_is_held_from_the_start_of_each_step(example1_design):
-    run = simulate("example1", 1)
+def test_control_is_held_from_the_start_of_each_step(scenarios, designs):
+    design = designs["example1"]
+    run = simulate(scenarios["example1"], 1)
     k = np.argmax(run.stage == 2) + 7
     z = np.r_[run.x[0, k], run.xr[0, k]]
-    assert np.allclose(run.u[0, k], example1_design.K2 @ z, rtol=1e-12)
+    assert np.allclose(run.u[0, k], design.K2 @ z, rtol=1e-12)
     k = np.argmax(run.stage == 3) + 3
-    assert np.allclose(run.u[0, k], example1_design.K3 @ (run.x[0, k] - run.xr[0, k]), rtol=1e-12)
+    assert np.allclose(run.u[0, k], design.K3 @ (run.x[0, k] - run.xr[0, k]), rtol=1e-12)
 
 
-def test_the_controller_designs_what_the_design_pipeline_designs(example1_design):
-    run = simulate("example1", 1)
-    assert np.allclose(run.controller.memory.K2, example1_design.K2)
-    assert np.allclose(run.controller.memory.K3, example1_design.K3)
+def test_the_controller_designs_what_the_design_pipeline_designs(scenarios, designs):
+    run = simulate(scenarios["example1"], 1)
+    assert np.array_equal(run.design.K2, designs["example1"].K2)
+    assert np.array_equal(run.design.K3, designs["example1"].K3)
 
 
-def test_same_seed_gives_identical_arrays():
-    first, second = simulate("example2", 4, seed=5), simulate("example2", 4, seed=5)
+def test_same_seed_gives_identical_arrays(scenarios, designs):
+    gains = Gains(designs["example2"].K2, designs["example2"].K3)
+    first, second = (simulate(scenarios["example2"], 4, seed=5, gains=gains) for _ in range(2))
     for name in ("x", "xr", "u", "v", "dW"):
         assert np.array_equal(getattr(first, name), getattr(second, name))
-    assert not np.array_equal(first.x, simulate("example2", 4, seed=6).x)
+    assert not np.array_equal(first.x, simulate(scenarios["example2"], 4, seed=6, gains=gains).x)
 
 
-def test_path_k_does_not_depend_on_how_many_paths_or_which_chunk():
-    times = communication_grid(load_scenario("example2"))
-    steps = np.diff(times)
+def test_path_k_does_not_depend_on_how_many_paths_or_which_chunk(scenarios, designs):
+    scenario = scenarios["example2"]
+    steps = np.diff(scenario.grid())
     many = brownian_increments(7, steps, 1000)
     assert np.array_equal(brownian_increments(7, steps, 10), many[:10])
     assert np.array_equal(brownian_increments(7, steps, 5, first_path=995), many[995:])
-    ten = simulate("example2", 10, seed=7)
-    chunk = simulate("example2", 3, seed=7, first_path=4)
+    gains = Gains(designs["example2"].K2, designs["example2"].K3)
+    ten = simulate(scenario, 10, seed=7, gains=gains)
+    chunk = simulate(scenario, 3, seed=7, first_path=4, gains=gains)
     assert np.array_equal(ten.x[4:7], chunk.x)
 
 
-def test_monte_carlo_statistics_do_not_depend_on_the_chunking():
-    one = run_monte_carlo("example1", 600, chunk=600, engine="numpy")
-    several = run_monte_carlo("example1", 600, chunk=250, engine="numpy")
-    for name in one.integrals:
-        assert np.array_equal(one.integrals[name], several.integrals[name])
+def test_monte_carlo_statistics_do_not_depend_on_the_chunking(scenarios, designs):
+    one = run_monte_carlo(scenarios["example1"], 600, chunk=600, engine="numpy", design=designs["example1"])
+    several = run_monte_carlo(scenarios["example1"], 600, chunk=250, engine="numpy", design=designs["example1"])
+    assert np.array_equal(one.integrals, several.integrals)
     assert np.allclose(one.second, several.second, rtol=1e-13)
 
 
@@ -97,20 +92,28 @@ def test_stage_at_uses_a_relative_tolerance():
 
 @pytest.mark.parametrize("name", ["example1", "example3"])
 @pytest.mark.parametrize("scheme", ["milstein", "em"])
-def test_compiled_kernel_equals_the_numpy_driver(name, scheme):
-    numpy_run = run_monte_carlo(name, 300, scheme=scheme, engine="numpy")
-    kernel_run = run_monte_carlo(name, 300, scheme=scheme, engine="numba", design=numpy_run.design)
-    for quantity in numpy_run.integrals:
-        reference = numpy_run.integrals[quantity]
-        assert np.allclose(kernel_run.integrals[quantity], reference, rtol=1e-10, atol=1e-14 * np.abs(reference).max())
-    assert np.allclose(kernel_run.second, numpy_run.second, rtol=1e-10, atol=1e-14)
-    assert np.allclose(kernel_run.final_x2, numpy_run.final_x2, rtol=1e-10)
-    assert np.allclose(kernel_run.zPz_T1, numpy_run.zPz_T1, rtol=1e-10)
+def test_compiled_kernel_equals_the_numpy_engine_to_1e_12(scenarios, designs, name, scheme):
+    numpy_run = run_monte_carlo(scenarios[name], 300, scheme=scheme, engine="numpy", design=designs[name])
+    kernel_run = run_monte_carlo(scenarios[name], 300, scheme=scheme, engine="numba", design=designs[name])
+    reference = numpy_run.integrals
+    scale = np.abs(reference).max(axis=1, keepdims=True)
+    assert np.all(np.abs(kernel_run.integrals - reference) <= 1e-12 * np.maximum(np.abs(reference), scale))
+    assert np.allclose(kernel_run.second, numpy_run.second, rtol=1e-12, atol=1e-14)
+    assert np.allclose(kernel_run.final_x2, numpy_run.final_x2, rtol=1e-12)
+    assert np.allclose(kernel_run.zPz_T1, numpy_run.zPz_T1, rtol=1e-12)
 
 
-def test_control_delay_shifts_the_control_by_one_step():
-    prompt, delayed = simulate("example1", 1), simulate("example1", 1, control_delay=1)
+def test_the_kernel_designs_on_the_common_reference_what_the_engine_designs(scenarios, designs):
+    run = run_monte_carlo(scenarios["example1"], 64, engine="numba")
+    assert np.array_equal(run.design.K2, designs["example1"].K2)
+
+
+def test_control_delay_shifts_the_control_by_one_step(scenarios, designs):
+    gains = Gains(designs["example1"].K2, designs["example1"].K3)
+    prompt, delayed = simulate(scenarios["example1"], 1, gains=gains), \
+        simulate(scenarios["example1"], 1, gains=gains, control_delay=1)
     assert np.all(delayed.u[0, 0] == 0)
     k = np.argmax(prompt.stage == 2)
     # the first stage-2 step of the delayed run still applies the stage-1 value (zero)
     assert np.all(delayed.u[0, k] == 0) and np.any(prompt.u[0, k] != 0)
+    assert np.allclose(delayed.u[0, k + 1], gains.K2 @ np.r_[delayed.x[0, k], delayed.xr[0, k]], rtol=1e-12)

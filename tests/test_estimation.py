@@ -7,9 +7,9 @@ import pytest
 import scipy.linalg
 
 from conftest import random_stable
-from fmu_hinf.errors import EstimationWarning, InputError
-from fmu_hinf.estimation import estimate, estimate_difference, estimate_logm
-from fmu_hinf.scenario import load_scenario
+from fmu_hinf.core.errors import EstimationWarning, InputError
+from fmu_hinf.core.estimation import estimate, estimate_difference, estimate_logm
+from fmu_hinf.app.scenario_files import load_scenario
 
 
 def exact_samples(Ar, x0, times):

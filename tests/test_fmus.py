@@ -9,15 +9,17 @@ import zipfile
 
 import numpy as np
 import pytest
-from fmpy.fmi1 import FMICallException
 
 from conftest import EXAMPLES
-from fmu_hinf.build import SLAVES, validate
-from fmu_hinf.engine import communication_grid, exogenous_inputs, simulate
-from fmu_hinf.fmi import Unit
-from fmu_hinf.scenario import load_scenario
+from fmu_hinf.analysis.engine import simulate
+from fmu_hinf.analysis.noise import exogenous_inputs
+from fmu_hinf.core.errors import CosimulationError
+from fmu_hinf.cosim.unit import Unit
+from fmu_hinf.fmu.build import validate
+from fmu_hinf.fmu.interface import INTERFACES
 
-ROLES = tuple(SLAVES)
+pytestmark = pytest.mark.slow
+ROLES = tuple(INTERFACES)
 DISCARD, ERROR = 2, 3
 
 
@@ -33,7 +35,7 @@ def test_validate_fmu_reports_no_problems(built, name, role):
 
 
 @pytest.mark.parametrize("role", ROLES)
-def test_every_variable_has_a_description_and_flags_are_true(built, role):
+def test_every_variable_has_a_description_and_flags_are_true(built, scenarios, role):
     root = model_description(built["example2"][role])
     variables = root.findall("ModelVariables/ScalarVariable")
     assert variables and all(v.get("description") for v in variables)
@@ -42,7 +44,7 @@ def test_every_variable_has_a_description_and_flags_are_true(built, role):
     assert cosim["canHandleVariableCommunicationStepSize"] == "true"
     assert cosim["canBeInstantiatedOnlyOncePerProcess"] == "false"
     experiment = root.find("DefaultExperiment").attrib
-    scenario = load_scenario("example2")
+    scenario = scenarios["example2"]
     assert float(experiment["stopTime"]) == scenario.Tf and float(experiment["stepSize"]) == scenario.h
 
 
@@ -60,10 +62,9 @@ def test_outputs_declare_their_true_dependencies(built):
     assert controller["stage"] == [] and controller["K3[1,1]"] == []
 
 
-def test_a_built_fmu_runs_in_a_fresh_process_outside_the_repo_without_the_package(built, tmp_path):
+def test_a_built_fmu_runs_in_a_fresh_process_outside_the_repo_without_the_package(built, scenarios, tmp_path):
     plant, controller = built["example1"]["plant"], built["example1"]["controller"]
-    scenario = load_scenario("example1")
-    run = simulate(scenario, 1)
+    run = simulate(scenarios["example1"], 1)
     inputs = {"time": run.t.tolist(), "x": run.x[0, :, 0].tolist(), "xr": run.xr[0, :, 0].tolist()}
     script = textwrap.dedent(f"""
         import json, sys
@@ -95,25 +96,25 @@ def test_two_instances_of_one_fmu_are_independent(built):
         first.set("dW", 0.1)
         second.set("dW", -0.1)
         for k in range(5):
-            first.fmu.doStep(0.01 * k, 0.01)
-        second.fmu.doStep(0.0, 0.01)
+            first.do_step(0.01 * k, 0.01)
+        second.do_step(0.0, 0.01)
         assert first.get("x") != second.get("x")
         assert second.get("x") == pytest.approx(3.0 + (-2 * 3.0) * 0.01 + 0.16 * 3.0 * -0.1
                                                 + 0.5 * 0.16 * 0.16 * 3.0 * (0.01 - 0.01), rel=1e-12)
 
 
-def test_fmus_of_two_scenarios_and_all_four_roles_coexist_in_one_process(built):
-    from fmu_hinf.master import run_cosimulation
-    one = run_cosimulation("example1", fmus=built["example1"], exogenous="fmu")
-    two = run_cosimulation("example2", fmus=built["example2"], exogenous="fmu")
-    again = run_cosimulation("example1", fmus=built["example1"], exogenous="fmu")
+def test_fmus_of_two_scenarios_and_all_four_roles_coexist_in_one_process(built, scenarios):
+    from fmu_hinf.cosim.master import run_cosimulation
+    one = run_cosimulation(scenarios["example1"], built["example1"], exogenous="fmu")
+    two = run_cosimulation(scenarios["example2"], built["example2"], exogenous="fmu")
+    again = run_cosimulation(scenarios["example1"], built["example1"], exogenous="fmu")
     assert np.array_equal(one.trajectory.x, again.trajectory.x)
-    assert two.trajectory.x.shape[1] == 3 and one.trajectory.x.shape[1] == 1
+    assert two.trajectory.x.shape[2] == 3 and one.trajectory.x.shape[2] == 1
 
 
 def drive(unit, role, scenario, steps, start, inputs):
     """Step one FMU over grid points start … start+steps with recorded inputs; return its outputs."""
-    times = communication_grid(scenario)
+    times = scenario.grid()
     outputs = {"plant": "x", "reference": "xr", "exogenous": "dW", "controller": "u"}[role]
     values = []
     for k in range(start, start + steps):
@@ -123,15 +124,15 @@ def drive(unit, role, scenario, steps, start, inputs):
         if role == "controller":
             row += [np.atleast_1d(unit.get(name)) for name in ("stage", "K2", "v_worst")]
         values.append(np.concatenate([np.ravel(r) for r in row]))
-        unit.fmu.doStep(times[k], times[k + 1] - times[k])
+        unit.do_step(times[k], times[k + 1] - times[k])
     return np.array(values)
 
 
 @pytest.mark.parametrize("role", ROLES)
-def test_state_replay_is_bit_exact(built, role):
+def test_state_replay_is_bit_exact(built, scenarios, role):
     name = "example1" if role == "controller" else "example2"
-    scenario = load_scenario(name)
-    times = communication_grid(scenario)
+    scenario = scenarios[name]
+    times = scenario.grid()
     run = simulate(scenario, 1)
     noise = exogenous_inputs(scenario, times, 1)
     series = {
@@ -166,55 +167,54 @@ def faulty_unit(built, role="plant", **kwargs):
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
 def test_a_non_finite_input_is_discarded_with_a_message(built, value):
     with faulty_unit(built) as unit:
-        with pytest.raises(FMICallException) as info:
+        with pytest.raises(CosimulationError) as info:
             unit.set("dW", value)
         assert info.value.status == DISCARD
         assert "dW" in unit.messages[-1].text and "must be finite" in unit.messages[-1].text
+        assert "dW" in str(info.value)  # the FMU's reason is in the error
         assert unit.get("dW") == 0.0  # the previous value is kept
-        unit.fmu.doStep(0.0, 0.01)  # and the FMU carries on
+        unit.do_step(0.0, 0.01)  # and the FMU carries on
 
 
 @pytest.mark.parametrize("step", [0.0, -0.01])
 def test_a_non_positive_step_size_is_an_error_with_a_message(built, step):
     with faulty_unit(built) as unit:
-        with pytest.raises(FMICallException) as info:
-            unit.fmu.doStep(0.0, step)
+        with pytest.raises(CosimulationError) as info:
+            unit.do_step(0.0, step)
         assert info.value.status == ERROR
         assert "step size must be > 0" in unit.messages[-1].text
 
 
 @pytest.mark.parametrize("role, name, value, reason", [
-    ("plant", "scheme", 7, "choose 1 (Milstein) or 2"),
-    ("controller", "method", 9, "choose one of 1 (riccati), 2 (lmi)"),
+    ("plant", "scheme", 7, "choose one of 1 = milstein"),
+    ("controller", "method", 9, "choose one of 1 = riccati (Newton's method on the Riccati equation, no SDP "
+                                "solver), 2 = lmi"),
     ("controller", "rho", -1.0, "must be > 0"),
     ("exogenous", "h", 0.0, "must be > 0"),
 ])
 def test_a_setter_given_a_bad_value_is_an_error_with_a_message(built, role, name, value, reason):
     unit = Unit(built["example1"][role], "bad-value")
     with unit:
-        unit.fmu.setupExperiment(startTime=0.0)
-        unit.fmu.enterInitializationMode()
-        with pytest.raises(FMICallException) as info:
+        unit.call("fmi2SetupExperiment", 0, 0.0, 0.0, 0, 0.0)
+        unit.call("fmi2EnterInitializationMode")
+        with pytest.raises(CosimulationError) as info:
             unit.set(name, value)
         assert info.value.status == ERROR
         assert reason in unit.messages[-1].text
 
 
-def test_an_exception_inside_a_slave_is_an_error_with_its_traceback_even_without_logging(built):
+def test_an_exception_inside_a_slave_is_an_error_with_its_traceback_even_without_logging(built, scenarios):
     # ρ = 0.1 is infeasible for Theorem 2: the design at tN raises inside the controller
-    scenario = load_scenario("example1")
+    scenario = scenarios["example1"]
     with Unit(built["example1"]["controller"], "infeasible", logging_on=False) as unit:
-        unit.fmu.setupExperiment(startTime=0.0)
-        unit.fmu.enterInitializationMode()
-        unit.set("rho", 0.1)
-        unit.fmu.exitInitializationMode()
-        times = communication_grid(scenario)
+        unit.initialize(0.0, parameters={"rho": 0.1})
+        times = scenario.grid()
         run = simulate(scenario, 1)
-        with pytest.raises(FMICallException) as info:
+        with pytest.raises(CosimulationError) as info:
             for k in range(times.size - 1):
                 unit.set("x", run.x[0, k])
                 unit.set("xr", run.xr[0, k])
-                unit.fmu.doStep(times[k], times[k + 1] - times[k])
+                unit.do_step(times[k], times[k + 1] - times[k])
         assert info.value.status == ERROR
         text = unit.messages[-1].text
         assert "smallest feasible ρ is 0.740278" in text and "Traceback" in text

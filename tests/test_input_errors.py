@@ -5,14 +5,14 @@ import copy
 import numpy as np
 import pytest
 
-from fmu_hinf.design import design_scenario
-from fmu_hinf.errors import InputError
-from fmu_hinf.scenario import load_scenario, scenario_from_dict
+from fmu_hinf.synthesis.pipeline import design_scenario
+from fmu_hinf.core.errors import InputError
+from fmu_hinf.app.scenario_files import load_scenario, scenario_from_dict, scenario_to_dict
 
 
 @pytest.fixture(scope="module")
 def base():
-    return load_scenario("example2").to_dict()
+    return scenario_to_dict(load_scenario("example2"))
 
 
 def build(base, path, value):
@@ -33,7 +33,7 @@ def expect(base, path, value, field, reason):
 
 def test_round_trip_of_the_plain_data_form(base):
     scenario = scenario_from_dict(copy.deepcopy(base))
-    assert scenario.to_dict() == base
+    assert scenario_to_dict(scenario) == base
 
 
 def test_wrong_shape(base):
@@ -87,7 +87,7 @@ def test_rho_not_positive(base):
 
 def test_infeasible_rho_names_the_smallest_feasible_one():
     with pytest.raises(InputError, match=r"smallest feasible ρ is 0\.22829\d") as info:
-        design_scenario("example2", rho=0.2)
+        design_scenario(load_scenario("example2"), rho=0.2)
     assert info.value.field == "rho"
 
 
@@ -128,7 +128,7 @@ def test_invalid_toml_file(tmp_path):
 
 
 def test_toml_file_round_trip(tmp_path):
-    source = load_scenario("example1").to_dict()
+    source = scenario_to_dict(load_scenario("example1"))
     lines = []
 
     def emit(prefix, table):
@@ -153,21 +153,21 @@ def test_toml_file_round_trip(tmp_path):
     emit("", source)
     path = tmp_path / "copy.toml"
     path.write_text("\n".join(lines))
-    assert load_scenario(path).to_dict() == {**source, "name": "example1"}
+    assert scenario_to_dict(load_scenario(path)) == {**source, "name": "example1"}
 
 
 @pytest.mark.parametrize("keywords, field, reason", [
     ({"paths": 0}, "paths", "at least 1"), ({"paths": 2.5}, "paths", "whole number"),
     ({"paths": 10, "chunk": 0}, "chunk", "at least 1")])
 def test_monte_carlo_path_counts(keywords, field, reason):
-    from fmu_hinf.montecarlo import run_monte_carlo
+    from fmu_hinf.analysis.montecarlo import run_monte_carlo
     with pytest.raises(InputError, match=reason) as info:
-        run_monte_carlo("example1", **keywords)
+        run_monte_carlo(load_scenario("example1"), **keywords)
     assert info.value.field == field
 
 
 def test_simulate_path_count():
-    from fmu_hinf.engine import simulate
+    from fmu_hinf.analysis.engine import simulate
     with pytest.raises(InputError, match="at least 0") as info:
-        simulate("example1", 2, first_path=-1)
+        simulate(load_scenario("example1"), 2, first_path=-1)
     assert info.value.field == "first_path"

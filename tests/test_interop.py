@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow
+
 
 def ecos_cli() -> Path:
     ecospy = pytest.importorskip("ecospy")
@@ -26,7 +28,6 @@ def read_ecos_csv(path: Path) -> dict:
 def test_the_ecos_cli_runs_a_built_fmu_without_ld_preload_and_exits_zero(built, tmp_path):
     import subprocess
     environment = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}  # no LD_PRELOAD, no PYTHONPATH
-    assert "LD_PRELOAD" not in environment
     result = subprocess.run([str(ecos_cli()), "simulate", "--path", str(built["example1"]["plant"]),
                              "--stopTime", "0.2", "--stepSize", "0.01"], cwd=tmp_path, env=environment,
                             capture_output=True, text=True, timeout=300)
@@ -42,16 +43,16 @@ def test_the_ecos_cli_runs_a_built_fmu_without_ld_preload_and_exits_zero(built, 
 # -- SSP: fmpy's reader, ecos (CLI and Python API), libcosim ------------------------------
 
 @pytest.fixture(scope="module")
-def ssp(built, tmp_path_factory):
-    from fmu_hinf.ssp import export_ssp
-    return export_ssp("example2", tmp_path_factory.mktemp("ssp") / "example2.ssp", fmus=built["example2"])
+def ssp(built, scenarios, tmp_path_factory):
+    from fmu_hinf.interop.ssp import export_ssp
+    return export_ssp(scenarios["example2"], tmp_path_factory.mktemp("ssp") / "example2.ssp", built["example2"])
 
 
 @pytest.fixture(scope="module")
-def reference_runs(built):
+def reference_runs(built, scenarios):
     """Our master on the same FMUs, noise from the ExogenousSource FMU like the external masters."""
-    from fmu_hinf.master import run_cosimulation
-    return {ordering: run_cosimulation("example2", fmus=built["example2"], exogenous="fmu", ordering=ordering)
+    from fmu_hinf.cosim.master import run_cosimulation
+    return {ordering: run_cosimulation(scenarios["example2"], built["example2"], exogenous="fmu", ordering=ordering)
             for ordering in ("gauss-seidel", "jacobi")}
 
 
@@ -70,8 +71,8 @@ def test_the_ecos_cli_runs_the_ssp_like_the_jacobi_master(ssp, reference_runs, t
     assert result.returncode == 0, result.stdout[-2000:]
     data = read_ecos_csv(tmp_path / "example2.csv")
     x = np.column_stack([data[f"plant::x[{i}][REAL]"] for i in (1, 2, 3)])
-    assert np.abs(x - reference_runs["jacobi"].trajectory.x).max() <= 1e-6  # the CSV prints 6 decimals
-    assert np.abs(x - reference_runs["gauss-seidel"].trajectory.x).max() > 1e-4  # ecos is Jacobi
+    assert np.abs(x - reference_runs["jacobi"].trajectory.x[0]).max() <= 1e-6  # the CSV prints 6 decimals
+    assert np.abs(x - reference_runs["gauss-seidel"].trajectory.x[0]).max() > 1e-4  # ecos is Jacobi
 
 
 def test_ecospy_reproduces_the_jacobi_master_to_1e_9(ssp, reference_runs):
@@ -87,7 +88,7 @@ def test_ecospy_reproduces_the_jacobi_master_to_1e_9(ssp, reference_runs):
         simulation.terminate()
     rows = np.array(rows)
     jacobi = reference_runs["jacobi"].trajectory
-    assert np.abs(rows[:, :3] - jacobi.x).max() <= 1e-9 and np.abs(rows[:, 3:] - jacobi.xr).max() <= 1e-9
+    assert np.abs(rows[:, :3] - jacobi.x[0]).max() <= 1e-9 and np.abs(rows[:, 3:] - jacobi.xr[0]).max() <= 1e-9
 
 
 def test_libcosim_reproduces_the_jacobi_master_to_1e_9(ssp, reference_runs):
@@ -107,7 +108,7 @@ def test_libcosim_reproduces_the_jacobi_master_to_1e_9(ssp, reference_runs):
         execution.step(1)
         rows.append(observer.last_real_values(plant, references))
     jacobi = reference_runs["jacobi"].trajectory
-    assert np.abs(np.array(rows) - jacobi.x[1:]).max() <= 1e-9
+    assert np.abs(np.array(rows) - jacobi.x[0, 1:]).max() <= 1e-9
 
 
 def test_a_missing_package_is_named_through_the_fmi_logger(built, tmp_path):
@@ -124,7 +125,7 @@ def test_a_missing_package_is_named_through_the_fmi_logger(built, tmp_path):
 # -- fmu-hinf check ----------------------------------------------------------------------
 
 def test_check_passes_on_the_built_fmus_and_the_ssp(built, ssp):
-    from fmu_hinf.check import check
+    from fmu_hinf.interop.conformance import check
     for path in list(built["example2"].paths.values()) + [ssp]:
         results = check(path)
         assert results and all(result.passed for result in results), [r.line() for r in results if not r.passed]
@@ -132,7 +133,7 @@ def test_check_passes_on_the_built_fmus_and_the_ssp(built, ssp):
 
 def test_check_fails_with_the_reason_on_a_duplicate_variable_name(built, tmp_path):
     import zipfile
-    from fmu_hinf.check import check
+    from fmu_hinf.interop.conformance import check
     broken = tmp_path / "Broken.fmu"
     with zipfile.ZipFile(built["example1"]["plant"]) as source, zipfile.ZipFile(broken, "w") as target:
         for item in source.infolist():
@@ -146,22 +147,23 @@ def test_check_fails_with_the_reason_on_a_duplicate_variable_name(built, tmp_pat
 
 
 def test_check_cli_exit_status(built, capsys):
-    from fmu_hinf.cli import main
+    from fmu_hinf.app.cli import main
     assert main(["check", str(built["example1"]["plant"])]) == 0
     assert "PASS  validate_fmu" in capsys.readouterr().out
 
 
 # -- fmu-hinf regress ----------------------------------------------------------------------
 
-def test_regress_passes_on_a_clean_checkout(capsys):
-    from fmu_hinf.cli import main
-    assert main(["regress"]) == 0
-    assert capsys.readouterr().out.count("passes") == 3
+def test_regress_passes_on_a_clean_checkout_and_writes_nothing_into_it(scenarios, tmp_path):
+    from fmu_hinf.interop.regress import format_reports, regress
+    reports = regress(list(scenarios.values()), build_folder=tmp_path)
+    assert format_reports(reports).count("passes") == 3, format_reports(reports)
+    assert sorted(path.name for path in tmp_path.iterdir()) == sorted(scenarios)
 
 
-def test_regress_fails_with_a_readable_report_when_a_reference_is_perturbed(tmp_path):
+def test_regress_fails_with_a_readable_report_when_a_reference_is_perturbed(scenarios, built, tmp_path):
     import shutil
-    from fmu_hinf.regress import REFERENCE_FOLDER, format_reports, regress
+    from fmu_hinf.interop.regress import REFERENCE_FOLDER, format_reports, regress
     for path in REFERENCE_FOLDER.glob("example1.*"):
         shutil.copy(path, tmp_path / path.name)
     lines = (tmp_path / "example1.csv").read_text().splitlines()
@@ -171,7 +173,9 @@ def test_regress_fails_with_a_readable_report_when_a_reference_is_perturbed(tmp_
     row[column] = repr(float(row[column]) + 1e-6)
     lines[200] = ",".join(row)
     (tmp_path / "example1.csv").write_text("\n".join(lines) + "\n")
-    reports = regress(["example1"], folder=tmp_path)
+    (tmp_path / "fmus").mkdir()
+    shutil.copytree(built["example1"].folder, tmp_path / "fmus" / "example1")  # reused: they are current
+    reports = regress([scenarios["example1"]], folder=tmp_path, build_folder=tmp_path / "fmus")
     text = format_reports(reports)
     assert reports[0].failures >= 1
     assert "example1: REGRESSED" in text and "FAIL  pinned x[1]     max |Δ| = 1e-06" in text

@@ -6,67 +6,76 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES
-from fmu_hinf.cli import main
-from fmu_hinf.design import design_scenario
-from fmu_hinf.moments import exact_moments
-from fmu_hinf.montecarlo import run_monte_carlo
-from fmu_hinf.scenario import load_scenario
-
-
-@pytest.fixture(scope="module")
-def designs():
-    return {name: design_scenario(name) for name in EXAMPLES}
+from fmu_hinf.analysis.moments import exact_moments, scheme_moments
+from fmu_hinf.analysis.montecarlo import run_monte_carlo
+from fmu_hinf.app.cli import main
+from fmu_hinf.app.scenario_files import scenario_from_dict, scenario_to_dict
+from fmu_hinf.core.errors import InputError
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
 @pytest.mark.parametrize("disturbance", ["scenario", "worst-case"])
-def test_star_holds_for_the_designed_gains(designs, name, disturbance):
+def test_star_holds_for_the_designed_gains(scenarios, designs, name, disturbance):
     design = designs[name]
-    moments = exact_moments(name, design, model="design", control="continuous", disturbance=disturbance)
+    moments = exact_moments(scenarios[name], design, model="design", control="continuous", disturbance=disturbance)
     for stage in (2, 3):
         lhs, rhs = moments.star(design.rho, stage)
         assert 0 < lhs <= rhs
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
-def test_worst_case_turns_star_into_the_ito_identity(designs, name):
+def test_worst_case_turns_star_into_the_ito_identity(scenarios, designs, name):
     # with v = v* and H(P) = −εI, Itô's formula gives LHS + E[x̃(T)'Px̃(T)] + ε∫E|x̃|² = RHS exactly
     design = designs[name]
-    moments = exact_moments(name, design, model="design", control="continuous", disturbance="worst-case")
-    for stage, terminal, z2, epsilon in (
-            (2, moments.zPz_T1_stage2, moments.margin_integrals[0], design.stage2.epsilon),
-            (3, moments.zPz_Tf_stage3, moments.margin_integrals[1], design.stage3.epsilon)):
+    moments = exact_moments(scenarios[name], design, model="design", control="continuous", disturbance="worst-case")
+    for stage, terminal, epsilon in ((2, "T1_stage2", design.stage2.epsilon), (3, "Tf_stage3", design.stage3.epsilon)):
         lhs, rhs = moments.star(design.rho, stage)
-        assert (lhs + terminal + epsilon * z2) / rhs == pytest.approx(1.0, abs=1e-7)
+        assert (lhs + moments.terminal[terminal] + epsilon * moments.z2[stage - 1]) / rhs == pytest.approx(1.0, abs=1e-7)
         assert lhs / rhs > 0.97  # the bound is nearly attained: only the terminal term separates them
 
 
-def test_monte_carlo_matches_exact_moments_on_example2(designs):
+@pytest.mark.slow
+def test_monte_carlo_matches_exact_moments_on_example2_at_a_small_step(scenarios):
     # Milstein's weak error is O(h): at h = 0.01 the bias of E∫e'Qe is ~4 standard errors of 10⁴ paths,
     # at h = 0.002 it is well inside 1; both sides use the same left-point sums over the grid.
-    scenario = load_scenario("example2").replace(h=0.002)
+    scenario = scenarios["example2"].replace(h=0.002)
     mc = run_monte_carlo(scenario, 10_000)
     moments = exact_moments(scenario, mc.design)
-    eqe, eqe_se = mc.expectation(mc.integrals["eQe"].sum(axis=1))
-    assert abs(eqe - moments.integrals["riemann_eQe"].sum()) < 3 * eqe_se
+    eqe, eqe_se = mc.expectation(mc.integral("eQe").sum(axis=1))
+    assert abs(eqe - moments.integral("eQe", riemann=True).sum()) < 3 * eqe_se
     final, final_se = mc.expectation(mc.final_x2)
     assert abs(final - np.trace(moments.second[-1][:3, :3])) < 3 * final_se
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
-def test_stage_wise_rms_error_decreases(name):
-    rms, se = run_monte_carlo(name, 1000).stage_rms_e()
+@pytest.mark.parametrize("scheme", ["milstein", "em"])
+def test_monte_carlo_agrees_with_the_moments_of_its_own_scheme_at_the_scenarios_step(scenarios, designs, name, scheme):
+    scenario, design = scenarios[name], designs[name]
+    mc = run_monte_carlo(scenario, 20_000, scheme=scheme, design=design)
+    moments = scheme_moments(scenario, design, scheme=scheme)
+    for quantity in ("e2", "eQe", "uRu"):
+        value, se = mc.expectation(mc.integral(quantity).sum(axis=1))
+        assert abs(value - moments.integral(quantity).sum()) < 3 * se, (quantity, value, se)
+    final, final_se = mc.expectation(mc.final_x2)
+    assert abs(final - np.trace(moments.second[-1][:scenario.n, :scenario.n])) < 3 * final_se
+    # and the mean is exact: no sampling error separates it from the Monte Carlo mean but the noise's
+    spread = np.sqrt(np.maximum(np.diagonal(mc.second - np.einsum("ki,kj->kij", mc.mean, mc.mean), axis1=1, axis2=2),
+                                1e-300))
+    assert np.all(np.abs(mc.mean - moments.mean) <= 4 * spread / np.sqrt(mc.paths) + 1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_stage_wise_rms_error_decreases(scenarios, name):
+    rms, se = run_monte_carlo(scenarios[name], 1000).stage_rms_e()
     assert rms[0] - 3 * se[0] > rms[1] + 3 * se[1] and rms[1] - 3 * se[1] > rms[2] + 3 * se[2]
 
 
-def test_exact_moments_refuse_random_disturbances():
-    from fmu_hinf.errors import InputError
-    scenario = load_scenario("example1")
-    data = scenario.to_dict()
+def test_exact_moments_refuse_random_disturbances(scenarios, designs):
+    data = scenario_to_dict(scenarios["example1"])
     data["disturbances"]["v1"] = {"kind": "noise", "intensity": 0.1, "bandwidth": 2.0}
-    from fmu_hinf.scenario import scenario_from_dict
     with pytest.raises(InputError) as info:
-        exact_moments(scenario_from_dict(data))
+        exact_moments(scenario_from_dict(data), designs["example1"])
     assert info.value.field == "disturbances.v1"
 
 

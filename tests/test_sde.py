@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from fmu_hinf.sde import ReferenceModel, euler_maruyama_step, milstein_step, replay
-from fmu_hinf.systems import Plant
+from fmu_hinf.dynamics.sde import ReferenceModel, euler_maruyama_step, milstein_step, replay
+from fmu_hinf.core.systems import Plant
 
 A_GBM, B_GBM, T = -1.0, 0.8, 1.0
 GBM = Plant(A=[[A_GBM]], B=[[0.0]], B1=[[0.0]], A1=[[B_GBM]], B2=[[0.0]], x0=[1.0])

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from fmu_hinf import compiled_streams
-from fmu_hinf.errors import InputError
-from fmu_hinf.streams import BROWNIAN, DISTURBANCE, brownian_increments, path_generator
+from fmu_hinf.analysis import compiled_streams
+from fmu_hinf.core.errors import InputError
+from fmu_hinf.analysis.noise import brownian_increments
+from fmu_hinf.core.streams import BROWNIAN, DISTURBANCE, path_generator
 
 pytestmark = pytest.mark.skipif(not compiled_streams.available(), reason="numba is not installed")
 

@@ -8,9 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from fmu_hinf.errors import InputError
-from fmu_hinf.scenario import load_scenario
-from fmu_hinf.sweep import (MEASURES, TIMING_COLUMNS, expand, parse_grid, run_sweep, scenario_key, summarise,
+from fmu_hinf.core.errors import InputError
+from fmu_hinf.app.sweep import (MEASURES, TIMING_COLUMNS, expand, parse_grid, run_sweep, scenario_key, summarise,
                             task_scenario, write_table)
 
 distributed = pytest.importorskip("distributed")
@@ -50,8 +49,8 @@ def test_expand_is_grid_times_seeds_in_a_fixed_order():
     assert [task.seed for task in expand({}, 2, 5)] == [5, 6]
 
 
-def test_tn_truncates_the_observation_and_refuses_to_extend_it():
-    scenario = load_scenario("example1")
+def test_tn_truncates_the_observation_and_refuses_to_extend_it(scenarios):
+    scenario = scenarios["example1"]
     short = task_scenario(scenario, {"tN": 0.5}, 3)
     assert short.times[-1] == pytest.approx(0.5) and short.Xr.shape[1] == short.times.size == 11
     assert short.seed == 3 and scenario_key(short) != scenario_key(scenario)
@@ -60,31 +59,31 @@ def test_tn_truncates_the_observation_and_refuses_to_extend_it():
     assert error.value.field == "grid.tN"
 
 
-def test_bad_values_fail_the_sweep_up_front_not_as_rows():
+def test_bad_values_fail_the_sweep_up_front_not_as_rows(scenarios):
     with pytest.raises(InputError) as error:
-        run_sweep("example1", {"rho": [-1.0]}, 1, scheduler="serial")
+        run_sweep(scenarios["example1"], {"rho": [-1.0]}, 1, scheduler="serial")
     assert error.value.field == "rho"
     with pytest.raises(InputError) as error:
-        run_sweep("example1", {}, 0, scheduler="serial")
+        run_sweep(scenarios["example1"], {}, 0, scheduler="serial")
     assert error.value.field == "seeds"
     with pytest.raises(InputError) as error:
-        run_sweep("example1", {}, 1, backend="modelica", scheduler="serial")
+        run_sweep(scenarios["example1"], {}, 1, backend="modelica", scheduler="serial")
     assert error.value.field == "backend"
 
 
-def test_a_bad_or_unreachable_scheduler_is_named(tmp_path):
+def test_a_bad_or_unreachable_scheduler_is_named(scenarios, tmp_path):
     with pytest.raises(InputError, match="address of a dask scheduler") as error:
-        run_sweep("example1", {}, 1, scheduler="localhost")
+        run_sweep(scenarios["example1"], {}, 1, scheduler="localhost")
     assert error.value.field == "scheduler"
     import dask
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}), \
             pytest.raises(InputError, match="no dask scheduler answered") as error:
-        run_sweep("example1", {}, 1, backend="cosim", scheduler="tcp://127.0.0.1:1", folder=tmp_path)
+        run_sweep(scenarios["example1"], {}, 1, backend="cosim", scheduler="tcp://127.0.0.1:1", folder=tmp_path)
     assert error.value.field == "scheduler" and not any(tmp_path.iterdir())  # refused before building FMUs
 
 
-def test_infeasible_grid_point_is_a_row_with_its_reason():
-    rows = run_sweep("example1", {"rho": [0.05, 1.0]}, 2, scheduler="serial")
+def test_infeasible_grid_point_is_a_row_with_its_reason(scenarios):
+    rows = run_sweep(scenarios["example1"], {"rho": [0.05, 1.0]}, 2, scheduler="serial")
     failed, feasible = rows[:2], rows[2:]
     for row in failed:
         assert row["feasible"] is False and row["rho"] == 0.05
@@ -97,54 +96,58 @@ def test_infeasible_grid_point_is_a_row_with_its_reason():
     assert [point["feasible"] for point in summary] == [0, 2] and "infeasible" in summary[0]["reason"]
 
 
-def test_engine_sweep_on_two_workers_equals_the_serial_sweep():
+@pytest.mark.slow
+def test_engine_sweep_on_two_workers_equals_the_serial_sweep(scenarios):
     grid = {"rho": [0.05, 1.0], "tN": [0.5, 1.0]}
-    serial = run_sweep("example1", grid, 3, scheduler="serial")
-    parallel = run_sweep("example1", grid, 3, scheduler="local", workers=2)
+    serial = run_sweep(scenarios["example1"], grid, 3, scheduler="serial")
+    parallel = run_sweep(scenarios["example1"], grid, 3, scheduler="local", workers=2)
     assert len(serial) == 12 and same_rows(serial, parallel)
     # seeds differ, grid points differ: the table is not trivially constant
     assert len({row["rms_e_3"] for row in serial if row["feasible"]}) == 6
 
 
-def test_flat_effort_optimum_is_identical_on_workers_and_in_a_threaded_process():
+@pytest.mark.slow
+def test_flat_effort_optimum_is_identical_on_workers_and_in_a_threaded_process(scenarios):
     # the effort-weighted K3 of Example 3 moves in the 8th digit with the BLAS thread count
     grid = {"theorem3": ["effort"], "rho": [1.0, 2.0]}
-    serial = run_sweep("example3", grid, 1, scheduler="serial")
-    parallel = run_sweep("example3", grid, 1, scheduler="local", workers=2)
+    serial = run_sweep(scenarios["example3"], grid, 1, scheduler="serial")
+    parallel = run_sweep(scenarios["example3"], grid, 1, scheduler="local", workers=2)
     assert all(row["feasible"] for row in serial) and same_rows(serial, parallel)
 
 
-def test_cosim_sweep_on_an_existing_cluster_equals_serial_and_reuses_one_master_per_worker(cluster, tmp_path):
+@pytest.mark.slow
+def test_cosim_sweep_on_an_existing_cluster_equals_serial_and_reuses_one_master_per_worker(scenarios, cluster, tmp_path):
     grid = {"rho": [1.0, 1.5]}
     with distributed.Client(cluster) as client:
         client.run(lambda dask_worker: vars(dask_worker).pop("fmu_hinf_state", None))
-        parallel = run_sweep("example1", grid, 3, backend="cosim", scheduler=cluster.scheduler_address,
+        parallel = run_sweep(scenarios["example1"], grid, 3, backend="cosim", scheduler=cluster.scheduler_address,
                              folder=tmp_path)
         masters = client.run(lambda dask_worker: len(dask_worker.fmu_hinf_state.get("masters", {})))
-    serial = run_sweep("example1", grid, 3, backend="cosim", scheduler="serial", folder=tmp_path)
+    serial = run_sweep(scenarios["example1"], grid, 3, backend="cosim", scheduler="serial", folder=tmp_path)
     assert same_rows(serial, parallel) and all(row["feasible"] for row in serial)
     # each worker that ran tasks loaded the FMUs once and reset them for every further task
     assert sorted(masters.values())[-1] == 1 and sum(masters.values()) >= 1
     # the co-simulation (Gauss–Seidel master) and the engine agree on the same design and seed
-    engine = run_sweep("example1", grid, 3, scheduler="serial")
+    engine = run_sweep(scenarios["example1"], grid, 3, scheduler="serial")
     for mine, theirs in zip(serial, engine):
         for name in MEASURES:
             assert mine[name] == pytest.approx(theirs[name], rel=1e-10, abs=1e-14)
 
 
-def test_cosim_tasks_take_t1_h_and_tn_from_the_grid(tmp_path):
+@pytest.mark.slow
+def test_cosim_tasks_take_t1_h_and_tn_from_the_grid(scenarios, tmp_path):
     # a field the FMUs ignored would leave the cosim row at the scenario's value, unlike the engine's
     changed = {"T1": [2.5], "h": [0.02], "tN": [0.5]}
-    cosim = run_sweep("example1", changed, 1, backend="cosim", scheduler="serial", folder=tmp_path)
-    engine = run_sweep("example1", changed, 1, scheduler="serial")
-    unchanged = run_sweep("example1", {}, 1, scheduler="serial")
+    cosim = run_sweep(scenarios["example1"], changed, 1, backend="cosim", scheduler="serial", folder=tmp_path)
+    engine = run_sweep(scenarios["example1"], changed, 1, scheduler="serial")
+    unchanged = run_sweep(scenarios["example1"], {}, 1, scheduler="serial")
     for name in MEASURES:
         assert cosim[0][name] == pytest.approx(engine[0][name], rel=1e-10, abs=1e-14)
         assert engine[0][name] != pytest.approx(unchanged[0][name], rel=1e-3)
 
 
-def test_write_table_round_trips_the_numbers(tmp_path):
-    rows = run_sweep("example1", {"rho": [0.05, 1.0]}, 1, scheduler="serial")
+def test_write_table_round_trips_the_numbers(scenarios, tmp_path):
+    rows = run_sweep(scenarios["example1"], {"rho": [0.05, 1.0]}, 1, scheduler="serial")
     path = write_table(rows, tmp_path / "sweep.csv")
     with open(path, newline="") as handle:
         read = list(csv.DictReader(handle))
@@ -152,9 +155,10 @@ def test_write_table_round_trips_the_numbers(tmp_path):
     assert float(read[1]["rms_e_3"]) == rows[1]["rms_e_3"] and math.isnan(float(read[0]["rms_e_2"]))
 
 
+@pytest.mark.slow
 def test_cli_sweep_writes_table_and_plots(tmp_path):
     out = tmp_path / "out"
-    done = subprocess.run([sys.executable, "-m", "fmu_hinf.cli", "sweep", "example1", "--grid", "rho=0.05,1.0",
+    done = subprocess.run([sys.executable, "-m", "fmu_hinf", "sweep", "example1", "--grid", "rho=0.05,1.0",
                            "--grid", "T1=3,4", "--seeds", "2", "--scheduler", "serial", "-o", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
@@ -162,6 +166,6 @@ def test_cli_sweep_writes_table_and_plots(tmp_path):
     assert (out / "sweep.csv").exists() and (out / "sweep_rho.png").exists() and (out / "sweep_T1.png").exists()
     with open(out / "sweep.csv", newline="") as handle:
         assert len(list(csv.DictReader(handle))) == 8
-    bad = subprocess.run([sys.executable, "-m", "fmu_hinf.cli", "sweep", "example1", "--grid", "gamma=1"],
+    bad = subprocess.run([sys.executable, "-m", "fmu_hinf", "sweep", "example1", "--grid", "gamma=1"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "grid" in bad.stderr and "Traceback" not in bad.stderr

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, random_stable
-from fmu_hinf.certificates import certify_theorem2, certify_theorem3
-from fmu_hinf.errors import InputError
-from fmu_hinf.lmi import theorem2_lmi
-from fmu_hinf.lyapunov import mean_square_stable, solve_generalized_lyapunov
-from fmu_hinf.riccati import RiccatiFailure, solve_riccati
-from fmu_hinf.systems import AugmentedSystem, Plant
-from fmu_hinf.theorem2 import min_rho_theorem2, synthesize_theorem2
-from fmu_hinf.theorem3 import _RiccatiOracle, fixed_gain_min_rho, synthesize_theorem3
+from fmu_hinf.synthesis.certificates import certify_theorem2, certify_theorem3
+from fmu_hinf.core.errors import InputError
+from fmu_hinf.synthesis.lmi import theorem2_lmi
+from fmu_hinf.synthesis.lyapunov import mean_square_stable, solve_generalized_lyapunov
+from fmu_hinf.synthesis.riccati import RiccatiFailure, solve_riccati
+from fmu_hinf.core.systems import AugmentedSystem, Plant
+from fmu_hinf.synthesis.state_feedback import min_rho_theorem2, synthesize_theorem2
+from fmu_hinf.synthesis.error_feedback import _RiccatiOracle, fixed_gain_min_rho, synthesize_theorem3
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
@@ -28,7 +28,7 @@ def test_lmi_and_riccati_agree_on_the_smallest_rho(systems, name):
 
 @pytest.mark.parametrize("name", EXAMPLES)
 def test_both_routes_give_the_same_certified_P_at_the_scenario_rho(systems, name):
-    from fmu_hinf.scenario import load_scenario
+    from fmu_hinf.app.scenario_files import load_scenario
     rho = load_scenario(name).rho
     riccati = synthesize_theorem2(systems[name], rho, method="riccati")
     lmi = synthesize_theorem2(systems[name], rho, method="lmi")

@@ -7,7 +7,7 @@ Reports steps per second of
     stage checks, recording);
   * a bare loop making only the same FMI calls on the same FMUs, with the same
     preallocated ctypes buffers and nothing else — the floor for any master;
-  * the single-path numpy engine (``fmu_hinf.engine.simulate``).
+  * the single-path numpy engine (``fmu_hinf.simulate``).
 The controller is given the designed gains (``use_given_gains``), so all three
 time stepping, not the synthesis at tN. Nothing here is asserted.
 """
@@ -22,12 +22,10 @@ import warnings
 
 import numpy as np
 
-from fmu_hinf.build import ensure_fmus
-from fmu_hinf.control import Gains
-from fmu_hinf.design import design_scenario
-from fmu_hinf.engine import simulate
-from fmu_hinf.master import Master
-from fmu_hinf.scenario import load_scenario
+from fmu_hinf import design_scenario, load_scenario, simulate
+from fmu_hinf.cosim.master import Master
+from fmu_hinf.dynamics.controller import Gains
+from fmu_hinf.fmu.build import ensure_fmus
 
 
 def given_gains(design) -> dict:
@@ -44,36 +42,34 @@ def master_loop(scenario, fmus, parameters) -> float:
 
 
 def bare_loop(scenario, fmus, parameters) -> float:
-    """The same fmi2GetReal/SetReal/DoStep calls the master makes, in the same order, and nothing else."""
+    """The same fmi2GetReal/SetReal/GetInteger/DoStep calls the master makes, in the same order, and nothing else."""
     with Master(scenario, fmus) as master:
         master.initialize(parameters=parameters)
-        ports, times = master.ports, master.times
-        stage_get = master.units["controller"].fmu._functions["fmi2GetInteger"]
-        stage_ref = (ctypes.c_uint * 1)(master._stage_ref)
-        stage_value = (ctypes.c_int * 1)()
-        controller_component = master.units["controller"].fmu.component
-        x, xr, controller_in, u = ports["x"], ports["xr"], ports["controller_in"], ports["u"]
-        plant_in, v3 = ports["plant_in"], ports["v3"]
-        n = x.size
-        steps = [(function, component) for function, component in master._step.values()]
-        get = x._get
-        set_ = x._set
-        dW = master.inputs[:, 0]
+        times = master.times
+        reads, writes, steps = master._reads, master._writes, master._steps
+        order = master._order
+        early, late = [reads[role] for role in order["read", False]], [reads[role] for role in order["read", True]]
+        inputs_late = [writes[role] for role in order["write", True]]
+        inputs_early = [writes[role] for role in order["write", False]]
+        outputs, exogenous, draws = master._outputs.values, master._exogenous_slice, master.inputs
+        stage = (master._stage_get, master._stage_refs, master._stage_value)
         started = time.perf_counter()
         for k in range(times.size - 1):
             t, h = times[k], times[k + 1] - times[k]
-            get(x.component, x.refs, x.size, x.buffer)
-            get(xr.component, xr.refs, xr.size, xr.buffer)
-            controller_in.values[:n], controller_in.values[n:] = x.values, xr.values
-            set_(controller_in.component, controller_in.refs, controller_in.size, controller_in.buffer)
-            get(u.component, u.refs, u.size, u.buffer)
-            stage_get(controller_component, stage_ref, 1, stage_value)
-            plant_in.values[:u.size] = u.values
-            plant_in.values[-1] = dW[k]
-            set_(plant_in.component, plant_in.refs, plant_in.size, plant_in.buffer)
-            set_(v3.component, v3.refs, v3.size, v3.buffer)
-            for function, component in steps:
-                function(component, t, h, 1)
+            outputs[exogenous] = draws[k]
+            for get, refs, size, view in early:
+                get(refs, size, view)
+            for set_, refs, size, values, gather in inputs_late:
+                values.values[:] = outputs[gather]
+                set_(refs, size, values.buffer)
+            for get, refs, size, view in late:
+                get(refs, size, view)
+            stage[0](stage[1], 1, stage[2])
+            for set_, refs, size, values, gather in inputs_early:
+                values.values[:] = outputs[gather]
+                set_(refs, size, values.buffer)
+            for do_step in steps:
+                do_step(t, h, 1)
         return (times.size - 1) / (time.perf_counter() - started)
 
 

@@ -20,14 +20,13 @@ import warnings
 
 import numpy as np
 
-from fmu_hinf.certificates import certify_theorem2
-from fmu_hinf.design import design_scenario
-from fmu_hinf.estimation import estimate
-from fmu_hinf.lmi import theorem2_lmi
-from fmu_hinf.scenario import load_scenario
-from fmu_hinf.systems import AugmentedSystem, Plant
-from fmu_hinf.theorem2 import min_rho_theorem2, synthesize_theorem2
-from fmu_hinf.theorem3 import synthesize_theorem3
+from fmu_hinf import design_scenario, load_scenario
+from fmu_hinf.core.estimation import estimate
+from fmu_hinf.core.systems import AugmentedSystem, Plant
+from fmu_hinf.synthesis.certificates import certify_theorem2
+from fmu_hinf.synthesis.error_feedback import synthesize_theorem3
+from fmu_hinf.synthesis.lmi import theorem2_lmi
+from fmu_hinf.synthesis.state_feedback import min_rho_theorem2, synthesize_theorem2
 
 
 def timed(function, repeat: int = 3):

@@ -23,12 +23,11 @@ import warnings
 
 import numpy as np
 
-from fmu_hinf.control import Gains
-from fmu_hinf.design import design_scenario
-from fmu_hinf.engine import common_reference, communication_grid, exogenous_inputs, simulate
-from fmu_hinf.montecarlo import _kernel_block, run_monte_carlo
-from fmu_hinf.scenario import load_scenario
-from fmu_hinf.streams import brownian_increments
+from fmu_hinf import design_scenario, load_scenario, run_monte_carlo, simulate
+from fmu_hinf.analysis import kernel
+from fmu_hinf.analysis.closed_loop import closed_loop, step_maps
+from fmu_hinf.analysis.noise import brownian_increments, exogenous_inputs
+from fmu_hinf.dynamics.controller import Gains
 
 
 def rate(path_steps: float, seconds: float) -> float:
@@ -38,7 +37,7 @@ def rate(path_steps: float, seconds: float) -> float:
 def measure(paths: int, loop_paths: int) -> dict:
     scenario = load_scenario("example3")
     design = design_scenario(scenario)
-    times = communication_grid(scenario)
+    times = scenario.grid()
     steps = times.size - 1
     report = {"scenario": "example3", "steps": steps, "paths": paths}
 
@@ -59,10 +58,11 @@ def measure(paths: int, loop_paths: int) -> dict:
     started = time.perf_counter()
     brownian_increments(scenario.seed, np.diff(times), numpy_paths, compiled=False)
     report["increments_numpy_generators"] = rate(numpy_paths * steps, time.perf_counter() - started)
-    xr = common_reference(scenario, times, inputs)
+    loop = closed_loop(scenario, design)
+    maps = step_maps(loop)
     for second_moments in (True, False):
         started = time.perf_counter()
-        _kernel_block(scenario, design, times, xr, inputs, scenario.scheme, second_moments)
+        kernel.accumulate(loop, maps, inputs.dW, second_moments=second_moments)
         key = "kernel_only" + ("" if second_moments else "_without_second_moments")
         report[key] = rate(paths * steps, time.perf_counter() - started)
 
@@ -84,24 +84,20 @@ def measure(paths: int, loop_paths: int) -> dict:
 
 
 def sdeint_loop(scenario, design, times, paths: int) -> float:
-    """sdeint's itoEuler on the same three-stage loop (the reference as an ODE, no replay)."""
+    """sdeint's itoEuler on the same three-stage loop (the stage drifts of the closed loop, no replay, no v)."""
     import sdeint
 
-    plant, n = scenario.plant, scenario.n
-    C = np.hstack([np.eye(n), -np.eye(n)])
-    A = np.block([[plant.A, np.zeros((n, n))], [np.zeros((n, n)), scenario.Ar_true]])
-    B = np.vstack([plant.B, np.zeros((n, plant.nu))])
-    N = np.block([[plant.A1, np.zeros((n, n))], [np.zeros((n, 2 * n))]])
-    tN, T1 = scenario.tN, scenario.T1
+    from fmu_hinf.dynamics.controller import stage_at
+
+    loop = closed_loop(scenario, design)
 
     def drift(y, t):
-        gain = 0 if t < tN else (design.K2 if t < T1 else design.K3 @ C)
-        return A @ y + (B @ (gain @ y) if t >= tN else 0)
+        return loop.stages[stage_at(t, scenario.tN, scenario.T1) - 1].drift @ y
 
     def diffusion(y, t):
-        return (N @ y)[:, None]
+        return (loop.stages[0].diffusion @ y)[:, None]
 
-    y0 = np.r_[plant.x0, scenario.xr0]
+    y0 = np.r_[scenario.plant.x0, scenario.xr0]
     started = time.perf_counter()
     for path in range(paths):
         dW = exogenous_inputs(scenario, times, 1, first_path=path).dW.T

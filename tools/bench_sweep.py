@@ -4,7 +4,7 @@
 
 Runs the same co-simulation sweep (grid ρ × seeds, the four FMUs through the
 fmpy master) on a 1-worker and a 2-worker ``LocalCluster`` (single-threaded
-worker processes, `fmu_hinf.sweep.LOCAL_CLUSTER_CONFIG`) and in this process, and reports
+worker processes, `fmu_hinf.app.sweep.LOCAL_CLUSTER_CONFIG`) and in this process, and reports
   * the speed-up of 2 workers over 1, cold (the first sweep on a fresh
     cluster: each worker imports the package and stores and loads its FMUs)
     and warm (the fastest of ``--repeat`` further sweeps on the same cluster,
@@ -27,8 +27,8 @@ import time
 
 from distributed import Client, wait
 
-from fmu_hinf.scenario import load_scenario
-from fmu_hinf.sweep import build_fmu_sets, expand, local_cluster, point_key, run_sweep
+from fmu_hinf import load_scenario
+from fmu_hinf.app.sweep import build_fmu_sets, expand, local_cluster, point_key, run_sweep
 
 
 def timed_sweep(scenario, grid, seeds, scheduler, folder) -> dict:

@@ -1,4 +1,4 @@
-"""Write the built-in scenarios fmu_hinf/scenarios/exampleK.toml from the paper's example data.
+"""Write the built-in scenarios fmu_hinf/app/scenarios/exampleK.toml from the paper's example data.
 
     python tools/import_paper_examples.py PATH/TO/paper   # the folder with example1.json …
 
@@ -101,7 +101,7 @@ def convert(source: Path) -> str:
 
 
 def main(folder: str) -> None:
-    target = Path(__file__).resolve().parents[1] / "fmu_hinf" / "scenarios"
+    target = Path(__file__).resolve().parents[1] / "fmu_hinf" / "app" / "scenarios"
     for name in CHOICES:
         (target / f"{name}.toml").write_text(convert(Path(folder) / f"{name}.json"), encoding="utf-8")
         print("wrote", target / f"{name}.toml")

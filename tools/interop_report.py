@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fmu_hinf.build import ensure_fmus
-from fmu_hinf.master import run_cosimulation
-from fmu_hinf.scenario import load_scenario
-from fmu_hinf.ssp import export_ssp, uniform_step
+from fmu_hinf import load_scenario, run_cosimulation
+from fmu_hinf.fmu.build import ensure_fmus
+from fmu_hinf.interop.ssp import export_ssp, uniform_step
 
 
 def ecos_cli_run(ssp: Path, scenario, folder: Path) -> np.ndarray:
@@ -74,12 +73,12 @@ def main() -> None:
     warnings.filterwarnings("ignore")
     scenario = load_scenario(sys.argv[1] if len(sys.argv) > 1 else "example2")
     fmus = ensure_fmus(scenario)
-    ours = {ordering: run_cosimulation(scenario, fmus=fmus, exogenous="fmu", ordering=ordering).trajectory.x
+    ours = {ordering: run_cosimulation(scenario, fmus, exogenous="fmu", ordering=ordering).trajectory.x[0]
             for ordering in ("gauss-seidel", "jacobi")}
     steps = ours["jacobi"].shape[0] - 1
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
-        ssp = export_ssp(scenario, folder / f"{scenario.name}.ssp", fmus=fmus)
+        ssp = export_ssp(scenario, folder / f"{scenario.name}.ssp", fmus)
         runs = {"ecos CLI (CSV, 6 decimals)": ecos_cli_run(ssp, scenario, folder),
                 "ecospy (Python API, doubles)": ecospy_run(ssp, scenario, steps),
                 "libcosimpy (observer, doubles)": libcosim_run(ssp, scenario, steps)}

@@ -13,9 +13,7 @@ from __future__ import annotations
 import argparse
 import warnings
 
-from fmu_hinf.moments import exact_moments
-from fmu_hinf.montecarlo import run_monte_carlo
-from fmu_hinf.scenario import builtin_scenarios
+from fmu_hinf import builtin_scenarios, exact_moments, load_scenario, run_monte_carlo
 
 
 def main() -> None:
@@ -27,12 +25,14 @@ def main() -> None:
     print(f"{'scenario':10s} {'stage 1':>20s} {'stage 2':>20s} {'stage 3':>20s}  decreasing")
     star_rows = []
     for name in builtin_scenarios():
-        mc = run_monte_carlo(name, args.paths)
+        scenario = load_scenario(name)
+        mc = run_monte_carlo(scenario, args.paths)
         rms, se = mc.stage_rms_e()
         cells = [f"{value:.4g} ± {error:.1g}" for value, error in zip(rms, se)]
         print(f"{name:10s} {cells[0]:>20s} {cells[1]:>20s} {cells[2]:>20s}  {'yes' if rms[0] > rms[1] > rms[2] else 'NO'}")
         for disturbance in ("scenario", "worst-case"):
-            moments = exact_moments(name, mc.design, model="design", control="continuous", disturbance=disturbance)
+            moments = exact_moments(scenario, mc.design, model="design", control="continuous",
+                                    disturbance=disturbance)
             for stage in (2, 3):
                 lhs, rhs = moments.star(mc.design.rho, stage)
                 star_rows.append((name, disturbance, stage, lhs, rhs))

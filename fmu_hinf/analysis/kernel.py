@@ -1,0 +1,221 @@
+"""The compiled (numba) executor of the closed loop's step maps, for Monte Carlo statistics.
+
+It executes the maps of :func:`fmu_hinf.analysis.closed_loop.step_maps` for
+the plant rows — ``x⁺ = M0 x + b0 + (M1 x + b1) ΔW + (M2 x + b2)(ΔW² − h)``,
+with the reference (the same on every path) folded into the per-step biases —
+and accumulates what :class:`fmu_hinf.analysis.engine.Accumulator` accumulates.
+It covers the case the numpy engine is slow at: many paths, one reference for
+all of them and deterministic disturbances. The numpy engine stays the
+reference; the tests hold the two to 1e-12.
+
+Layout: paths are the innermost, contiguous axis (``(n, block)`` state
+arrays), so the per-path arithmetic vectorises; one thread per core takes a
+contiguous range of paths and keeps its own partial sums.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is an optional speed-up
+    numba = None
+
+BLOCK = 128
+"""Paths advanced together in one thread (fits the state in L1)."""
+
+
+def available() -> bool:
+    return numba is not None
+
+
+def _store_state(target, x, xr, block_start):  # pragma: no cover - compiled
+    """target[path] = [x; xr] for the paths of one block."""
+    n, width = x.shape
+    for i in range(n):
+        for p in range(width):
+            target[block_start + p, i] = x[i, p]
+            target[block_start + p, n + i] = xr[i]
+
+
+def _kernel(x0, xr, h, stage, index, M0, M1, M2, b0, b1, b2, Kx, ur, dW, Q, R, v2_sum, second_moments, threads,
+            integrals, z_tN, z_T1, final_x2, sum_z, sum_zz):  # pragma: no cover - compiled
+    n, nu = M0.shape[1], Kx.shape[1]
+    steps = h.size
+    paths = dW.shape[0]
+    per_thread = (paths + threads - 1) // threads
+    for thread in numba.prange(threads):
+        start, stop = thread * per_thread, min(paths, (thread + 1) * per_thread)
+        for block_start in range(start, stop, BLOCK):
+            width = min(BLOCK, stop - block_start)
+            x = np.empty((n, width))
+            for i in range(n):
+                x[i, :] = x0[i]
+            u = np.empty((nu, width))
+            e = np.empty((n, width))
+            new = np.empty((n, width))
+            work = np.empty((max(n, nu), width))
+            noise = np.empty((3, width))
+            scalar = np.empty(width)
+            local = np.zeros((5, 3, width))
+            seen_tN, seen_T1 = False, False
+            for k in range(steps + 1):
+                # moments of z = [x; xr] at this grid point
+                for i in range(n):
+                    total = 0.0
+                    for p in range(width):
+                        total += x[i, p]
+                    sum_z[thread, k, i] += total
+                    sum_z[thread, k, n + i] += width * xr[k, i]
+                    if second_moments:
+                        for j in range(i, n):
+                            product = 0.0
+                            for p in range(width):
+                                product += x[i, p] * x[j, p]
+                            sum_zz[thread, k, i, j] += product
+                        for j in range(n):
+                            sum_zz[thread, k, i, n + j] += total * xr[k, j]
+                        for j in range(i, n):
+                            sum_zz[thread, k, n + i, n + j] += width * xr[k, i] * xr[k, j]
+                if k == steps:
+                    break
+                s = stage[k]
+                if s >= 2 and not seen_tN:
+                    seen_tN = True
+                    _store_state(z_tN, x, xr[k], block_start)
+                if s == 3 and not seen_T1:
+                    seen_T1 = True
+                    _store_state(z_T1, x, xr[k], block_start)
+                step = h[k]
+                column = s - 1
+                # u = Kx x + ur (the reference part of u is the same on every path)
+                for a in range(nu):
+                    for p in range(width):
+                        u[a, p] = ur[k, a]
+                    for j in range(n):
+                        gain = Kx[column, a, j]
+                        for p in range(width):
+                            u[a, p] += gain * x[j, p]
+                # stage integrals, left-point rule: |e|, |e|², e'Qe, u'Ru, |v|²
+                for i in range(n):
+                    for p in range(width):
+                        e[i, p] = x[i, p] - xr[k, i]
+                for p in range(width):
+                    scalar[p] = 0.0
+                for i in range(n):
+                    for p in range(width):
+                        scalar[p] += e[i, p] * e[i, p]
+                for p in range(width):
+                    local[0, column, p] += np.sqrt(scalar[p]) * step
+                    local[1, column, p] += scalar[p] * step
+                    local[4, column, p] += v2_sum[k] * step
+                for i in range(n):
+                    for p in range(width):
+                        work[i, p] = 0.0
+                    for j in range(n):
+                        weight = Q[j, i]
+                        for p in range(width):
+                            work[i, p] += weight * e[j, p]
+                    for p in range(width):
+                        local[2, column, p] += work[i, p] * e[i, p] * step
+                for a in range(nu):
+                    for p in range(width):
+                        work[a, p] = 0.0
+                    for b in range(nu):
+                        weight = R[b, a]
+                        for p in range(width):
+                            work[a, p] += weight * u[b, p]
+                    for p in range(width):
+                        local[3, column, p] += work[a, p] * u[a, p] * step
+                # x⁺ = M0 x + b0 + (M1 x + b1) ΔW + (M2 x + b2)(ΔW² − h)
+                m = index[k]
+                for p in range(width):
+                    increment = dW[block_start + p, k]
+                    noise[1, p] = increment
+                    noise[2, p] = increment * increment - step
+                for i in range(n):
+                    for p in range(width):
+                        new[i, p] = b0[k, i]
+                        e[i, p] = b1[k, i]
+                        work[0, p] = b2[k, i]
+                    for j in range(n):
+                        m0, m1, m2 = M0[m, i, j], M1[m, i, j], M2[m, i, j]
+                        for p in range(width):
+                            new[i, p] += m0 * x[j, p]
+                            e[i, p] += m1 * x[j, p]
+                            work[0, p] += m2 * x[j, p]
+                    for p in range(width):
+                        new[i, p] += e[i, p] * noise[1, p] + work[0, p] * noise[2, p]
+                for i in range(n):
+                    for p in range(width):
+                        x[i, p] = new[i, p]
+            for p in range(width):
+                total = 0.0
+                for i in range(n):
+                    total += x[i, p] * x[i, p]
+                final_x2[block_start + p] = total
+            for quantity in range(5):
+                for column in range(3):
+                    for p in range(width):
+                        integrals[quantity, block_start + p, column] = local[quantity, column, p]
+
+
+_compiled = None
+
+
+def _get_kernel():
+    global _compiled, _store_state
+    if _compiled is None:
+        _store_state = numba.njit(cache=True)(_store_state)
+        # fastmath lets the sums over paths vectorise (reassociation only: results agree to ~1e-15)
+        _compiled = numba.njit(parallel=True, cache=True, fastmath=True)(_kernel)
+    return _compiled
+
+
+def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threads: int | None = None):
+    """Run the kernel on a deterministic closed loop; returns (integrals, z_tN, z_T1, final_x2, sum_z, sum_zz).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        Deterministic (one reference for all paths, known disturbances).
+    maps : StepMaps
+        Its step maps (the scheme is theirs).
+    dW : (paths, K) ndarray
+        The increments, as drawn (a block's rows stay in cache).
+
+    The results are what :class:`~fmu_hinf.analysis.engine.Accumulator` holds
+    after the same paths; ``sum_z``, ``sum_zz`` are summed over paths, not averaged.
+    """
+    if not loop.deterministic:
+        raise ValueError("the compiled kernel needs one reference for all paths and known disturbances")
+    kernel = _get_kernel()
+    threads = threads or numba.get_num_threads()
+    paths, steps = dW.shape
+    n = loop.n
+    xr = loop.reference
+    reference = lambda M, c: np.einsum("kij,kj->ki", M[maps.index][:, :n, n:], xr[:-1]) + c[:, :n]  # noqa: E731
+    gains = np.stack([stage.gain for stage in loop.stages])
+    ur = np.einsum("kij,kj->ki", gains[loop.stage - 1][:, :, n:], xr[:-1])
+    integrals = np.zeros((5, paths, 3))
+    z_tN = np.zeros((paths, 2 * n))
+    z_T1 = np.zeros((paths, 2 * n))
+    final_x2 = np.zeros(paths)
+    sum_z = np.zeros((threads, steps + 1, 2 * n))
+    sum_zz = np.zeros((threads, steps + 1, 2 * n, 2 * n) if second_moments else (threads, 1, 1, 1))
+    contiguous = lambda a, dtype=float: np.ascontiguousarray(a, dtype=dtype)  # noqa: E731
+    kernel(contiguous(loop.scenario.plant.x0), contiguous(xr), contiguous(maps.h), contiguous(loop.stage, np.int64),
+           contiguous(maps.index, np.int64), contiguous(maps.M0[:, :n, :n]), contiguous(maps.M1[:, :n, :n]),
+           contiguous(maps.M2[:, :n, :n]), contiguous(reference(maps.M0, maps.c0)),
+           contiguous(reference(maps.M1, maps.c1)), contiguous(reference(maps.M2, maps.c2)),
+           contiguous(gains[:, :, :n]), contiguous(ur), contiguous(dW), contiguous(loop.scenario.Q),
+           contiguous(loop.scenario.R), contiguous((loop.v * loop.v).sum(axis=1)), bool(second_moments), threads,
+           integrals, z_tN, z_T1, final_x2, sum_z, sum_zz)
+    total_zz = None
+    if second_moments:
+        total_zz = sum_zz.sum(axis=0)
+        # only the upper triangle was summed (the x–xr block lies in it entirely)
+        upper = np.triu(total_zz)
+        total_zz = upper + np.triu(upper, 1).transpose(0, 2, 1)
+    return integrals, z_tN, z_T1, final_x2, sum_z.sum(axis=0), total_zz

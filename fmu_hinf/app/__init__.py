@@ -1,0 +1,1 @@
+"""The application: the command line, scenario files and the built-in examples, reports, figures, sweeps."""

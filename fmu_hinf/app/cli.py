@@ -1,0 +1,324 @@
+"""fmu-hinf: hybrid, partially data-driven H-infinity tracking control of linear Ito systems, as FMUs.
+
+One subcommand per job; errors are one readable line on stderr (exit status 2
+for input a user can fix, 1 for other failures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import warnings
+
+import numpy as np
+
+from ..core.errors import EstimationWarning, FmuHinfError, InputError
+from ..core.jsonsafe import json_safe
+from ..core.options import ESTIMATOR, METHOD, SCHEME, THEOREM3
+from ..core.threads import single_threaded
+from .scenario_files import builtin_scenarios, load_scenario
+
+
+def print_json(data) -> None:
+    json.dump(json_safe(data), sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")
+
+
+def _design(args) -> int:
+    from ..synthesis.pipeline import design_scenario
+    from .reports import format_design
+
+    scenario = load_scenario(args.scenario)
+    design = design_scenario(scenario, rho=args.rho, method=args.method, estimator=args.estimator,
+                             theorem3=args.theorem3, discount=args.discount)
+    if args.json:
+        print_json({"scenario": scenario.name, **design.to_dict()})
+    else:
+        print(format_design(design, f"{scenario.name}: {scenario.title}"))
+    return 0
+
+
+def _montecarlo(args) -> int:
+    from tqdm import tqdm
+
+    from ..analysis.moments import exact_moments
+    from ..analysis.montecarlo import run_monte_carlo
+
+    scenario = load_scenario(args.scenario)
+    if args.seed is not None:
+        scenario = scenario.replace(seed=args.seed)
+    with tqdm(total=args.paths, desc="paths", unit="path", disable=args.json or not sys.stderr.isatty(),
+              file=sys.stderr) as bar:
+        mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
+                             chunk=args.chunk, progress=bar.update)
+    effort = mc.design.stage3.objective == "effort"
+    rho = scenario.rho
+    star_mc = [mc.star(rho, stage, effort) for stage in (2, 3)]
+    try:
+        moments = exact_moments(scenario, mc.design)
+        theorem = exact_moments(scenario, mc.design, model="design", control="continuous")
+        star_exact = [moments.star(rho, stage, riemann=True) for stage in (2, 3)]
+        star_theorem = [theorem.star(rho, stage) for stage in (2, 3)]
+        final_exact = float(np.trace(moments.second[-1][:scenario.n, :scenario.n]))
+        exact_note = None
+    except InputError as exc:
+        star_exact = star_theorem = [(None, None), (None, None)]
+        final_exact, exact_note = None, str(exc)
+    rms, rms_se = mc.stage_rms_e()
+    mean, mean_se = mc.stage_mean_e()
+    final = tuple(map(float, mc.expectation(mc.final_x2)))
+    summary = {
+        "scenario": scenario.name, "paths": args.paths, "seed": scenario.seed,
+        "scheme": args.scheme or scenario.scheme, "antithetic": args.antithetic,
+        "stage_mean_e": mean, "stage_mean_e_se": mean_se, "stage_rms_e": rms, "stage_rms_e_se": rms_se,
+        "star_stages": [2, 3],
+        "star_lhs_mc": [lhs[0] for lhs, _ in star_mc], "star_lhs_mc_se": [lhs[1] for lhs, _ in star_mc],
+        "star_rhs_mc": [rhs[0] for _, rhs in star_mc], "star_rhs_mc_se": [rhs[1] for _, rhs in star_mc],
+        "star_lhs_exact": [lhs for lhs, _ in star_exact], "star_rhs_exact": [rhs for _, rhs in star_exact],
+        "star_lhs_theorem": [lhs for lhs, _ in star_theorem], "star_rhs_theorem": [rhs for _, rhs in star_theorem],
+        "E_x_Tf_squared_mc": final[0], "E_x_Tf_squared_mc_se": final[1], "E_x_Tf_squared_exact": final_exact,
+        "exact_note": exact_note,
+    }
+    if args.json:
+        print_json(summary)
+        return 0
+    print(f"{scenario.name}: {args.paths} paths, seed {scenario.seed}, {summary['scheme']}")
+    print("stage   mean |e| ± se            RMS |e| ± se")
+    for stage in range(3):
+        print(f"  {stage + 1}     {mean[stage]:.6g} ± {mean_se[stage]:.2g}      {rms[stage]:.6g} ± {rms_se[stage]:.2g}")
+    print("(★)       LHS (Monte Carlo)        RHS (Monte Carlo)        LHS exact    RHS exact")
+    for index, stage in enumerate((2, 3)):
+        (lhs, lhs_se), (rhs, rhs_se) = star_mc[index]
+        exact = star_exact[index]
+        fmt = lambda value: "—" if value is None else f"{value:.6g}"  # noqa: E731
+        print(f"  stage {stage}  {lhs:.6g} ± {lhs_se:.2g}    {rhs:.6g} ± {rhs_se:.2g}    "
+              f"{fmt(exact[0]):>10}   {fmt(exact[1]):>10}")
+    if exact_note:
+        print(f"  exact moments: {exact_note}")
+    print(f"E|x(Tf)|²: {final[0]:.6g} ± {final[1]:.2g} (Monte Carlo), "
+          + ("—" if final_exact is None else f"{final_exact:.6g} (exact)"))
+    return 0
+
+
+def _build(args) -> int:
+    from ..fmu.build import build_fmus, validate
+
+    scenario = load_scenario(args.scenario)
+    built = build_fmus(scenario, args.output, plain=args.plain)
+    for role, path in built.paths.items():
+        problems = validate(path)
+        print(f"{path}  ({role}; validate_fmu: {'no problems' if not problems else '; '.join(problems)})")
+    return 0
+
+
+def _run(args) -> int:
+    from tqdm import tqdm
+
+    from ..cosim.master import run_cosimulation
+    from ..fmu.build import ensure_fmus
+    from .reports import write_results
+
+    scenario = load_scenario(args.scenario)
+    if args.seed is not None:
+        scenario = scenario.replace(seed=args.seed)
+    folder = args.output or f"results/{scenario.name}"
+    fmus = ensure_fmus(scenario, args.fmus)
+    steps = scenario.grid().size - 1
+    show = not args.json and sys.stderr.isatty()
+    with tqdm(total=2 * steps - int(round((scenario.T1 - scenario.t0) / scenario.h)), desc="co-simulation",
+              unit="step", disable=not show, file=sys.stderr) as bar:
+        result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
+                                  logging_on=args.fmu_logging, progress=bar.update)
+    data = write_results(folder, result, scenario, plots=not args.no_plots)
+    if args.json:
+        print_json(data)
+        return 0
+    rms = data["stage_rms_e"]
+    fork = data["fork"]
+    print(f"{scenario.name}: {scenario.title}")
+    print(f"  seed {data['seed']}, {data['ordering']}, exogenous inputs from the {data['exogenous']}, "
+          f"{data['steps']} steps in {data['wall_time']:.2f} s ({data['steps_per_second']:.0f} steps/s)")
+    print("  stage switches: " + ", ".join(f"t = {s['time']:g} → {s['stage']}" for s in data["switches"]))
+    print(f"  RMS |e| by stage: {rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}")
+    print(f"  Ar_hat = {np.round(np.array(data['Ar_hat']), 4).tolist()}")
+    print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
+    print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
+          f" staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} (ratio {fork['ratio_rms']:.3f})")
+    for name, path in data["files"].items():
+        print(f"  {name:12s} {path}")
+    return 0
+
+
+def _export_ssp(args) -> int:
+    from ..fmu.build import ensure_fmus
+    from ..interop.ssp import export_ssp
+
+    scenario = load_scenario(args.scenario)
+    path = export_ssp(scenario, args.output, ensure_fmus(scenario, args.fmus))
+    print(path)
+    return 0
+
+
+def _check(args) -> int:
+    from ..interop.conformance import check
+
+    failed = 0
+    for path in args.paths:
+        for result in check(path):
+            print(result.line())
+            failed += not result.passed
+    return 1 if failed else 0
+
+
+def _regress(args) -> int:
+    from ..interop.regress import format_reports, regress
+
+    reports = regress([load_scenario(name) for name in args.scenario or builtin_scenarios()], update=args.update)
+    print(format_reports(reports))
+    return 1 if any(report.failures for report in reports) else 0
+
+
+def _sweep(args) -> int:
+    from tqdm import tqdm
+
+    from .sweep import expand, parse_grid, run_sweep, summarise, write_plots, write_table
+
+    scenario = load_scenario(args.scenario)
+    grid = parse_grid(args.grid or [])
+    folder = args.output or f"results/sweep-{scenario.name}"
+    os.makedirs(folder, exist_ok=True)
+    total = len(expand(grid, args.seeds))
+    with tqdm(total=total, desc=f"sweep ({args.backend})", unit="task", disable=not sys.stderr.isatty(),
+              file=sys.stderr) as bar:
+        rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
+                         workers=args.workers, folder=args.fmus, progress=bar.update)
+    table = write_table(rows, os.path.join(folder, "sweep.csv"))
+    plots = write_plots(rows, grid, folder) if grid and not args.no_plots else []
+    summary = summarise(rows, grid)
+    if args.json:
+        print_json({"table": str(table), "plots": plots, "points": summary})
+        return 0
+    print(f"{scenario.name}: {len(rows)} tasks ({len(summary)} grid points × {args.seeds} seeds), "
+          f"backend {args.backend}, scheduler {args.scheduler}")
+    names = list(grid)
+    print("  " + "".join(f"{name:>10}" for name in names) + "  feasible   mean RMS |e| by stage (1 | 2 | 3)")
+    for point in summary:
+        rms = " | ".join(f"{value:.4g}" for value in point["mean_rms_e"])
+        line = "".join(f"{point['parameters'][name]!s:>10}" for name in names)
+        print(f"  {line}  {point['feasible']:>3}/{point['tasks']:<4}  {rms if point['feasible'] else point['reason']}")
+    print(f"  table      {table}")
+    for path in plots:
+        print(f"  figure     {path}")
+    return 0
+
+
+def _add_design_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rho", type=float, help="attenuation level (default: the scenario's)")
+    parser.add_argument("--method", choices=METHOD.values, help="synthesis route (default: the scenario's)")
+    parser.add_argument("--estimator", choices=ESTIMATOR.values, help="Theorem 1 estimator")
+    parser.add_argument("--theorem3", choices=THEOREM3.values, help="Theorem 3 design objective")
+    parser.add_argument("--discount", type=float, help="discount α ≥ 0 (for a non-Hurwitz Âr)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
+    parser = argparse.ArgumentParser(prog="fmu-hinf", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--version", action="version", version=f"fmu-hinf {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    design = commands.add_parser("design", help="estimate Âr and design K2, K3 with their certificates")
+    design.add_argument("scenario", help="built-in name (example1, example2, example3) or a TOML file")
+    _add_design_options(design)
+    design.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    design.set_defaults(handler=_design)
+
+    run = commands.add_parser("run", help="build (when needed) and co-simulate the four FMUs; CSV, JSON, figures")
+    run.add_argument("scenario", help="built-in name or a TOML file")
+    run.add_argument("-o", "--output", help="results folder (default: results/SCENARIO)")
+    run.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO)")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                     help="gauss-seidel: u(t) from x(t) (default); jacobi: every FMU on the previous outputs")
+    run.add_argument("--exogenous", choices=("master", "fmu"), default="master",
+                     help="dW and disturbances from the master's generator or from the ExogenousSource FMU")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    run.add_argument("--fmu-logging", action="store_true", help="instantiate the FMUs with loggingOn")
+    run.add_argument("--json", action="store_true", help="print the JSON summary instead of the table")
+    run.set_defaults(handler=_run)
+
+    build = commands.add_parser("build", help="build the four FMUs of a scenario (plant, reference, source, controller)")
+    build.add_argument("scenario", help="built-in name or a TOML file")
+    build.add_argument("-o", "--output", help="output folder (default: fmu-build/SCENARIO)")
+    build.add_argument("--plain", action="store_true",
+                       help="pythonfmu's binary alone: no status shim, no libpython promotion for C hosts")
+    build.set_defaults(handler=_build)
+
+    ssp = commands.add_parser("export-ssp", help="the scenario's four FMUs as one SSP 1.0 package")
+    ssp.add_argument("scenario", help="built-in name or a TOML file")
+    ssp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
+    ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO)")
+    ssp.set_defaults(handler=_export_ssp)
+
+    check = commands.add_parser("check", help="validate_fmu, fmutool -check and a smoke run for .fmu/.ssp files")
+    check.add_argument("paths", nargs="+", help=".fmu or .ssp files")
+    check.set_defaults(handler=_check)
+
+    regress = commands.add_parser("regress", help="run the built-in scenarios against the stored references")
+    regress.add_argument("--update", action="store_true", help="re-baseline: overwrite the references")
+    regress.add_argument("--scenario", action="append", help="only this built-in scenario (repeatable)")
+    regress.set_defaults(handler=_regress)
+
+    sweep = commands.add_parser("sweep", help="grid × seeds on dask.distributed: one table row per task, plots")
+    sweep.add_argument("scenario", help="built-in name or a TOML file")
+    sweep.add_argument("--grid", action="append", metavar="NAME=V1,V2,…",
+                       help="a swept field (repeatable): rho, T1, tN, h, discount, margin, estimator, method, theorem3")
+    sweep.add_argument("--seeds", type=int, default=1, help="seeds per grid point, from the scenario's seed on")
+    sweep.add_argument("--backend", choices=("engine", "cosim"), default="engine",
+                       help="engine: the numpy engine; cosim: the four FMUs through the fmpy master")
+    sweep.add_argument("--scheduler", default="local",
+                       help="local (a LocalCluster, default), serial (this process) or a scheduler address "
+                            "such as tcp://host:8786")
+    sweep.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                       help="LocalCluster worker processes (default: the number of cores)")
+    sweep.add_argument("-o", "--output", help="results folder (default: results/sweep-SCENARIO)")
+    sweep.add_argument("--fmus", default="fmu-build/sweep", help="where the driver builds the FMU sets (cosim)")
+    sweep.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    sweep.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    sweep.set_defaults(handler=_sweep)
+
+    montecarlo = commands.add_parser("montecarlo", help="many-path Monte Carlo: stage-wise errors and both sides of (★)")
+    montecarlo.add_argument("scenario", help="built-in name or a TOML file")
+    montecarlo.add_argument("--paths", type=int, required=True, help="number of paths")
+    montecarlo.add_argument("--seed", type=int, help="override the scenario's seed")
+    montecarlo.add_argument("--scheme", choices=SCHEME.values, help="SDE scheme (default: the scenario's)")
+    montecarlo.add_argument("--antithetic", action="store_true", help="antithetic Brownian pairs")
+    montecarlo.add_argument("--chunk", type=int, default=2000, help="paths per chunk (bounds the memory)")
+    montecarlo.add_argument("--json", action="store_true", help="print one JSON object")
+    montecarlo.set_defaults(handler=_montecarlo)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", EstimationWarning)
+            return single_threaded(args.handler)(args)
+    except InputError as exc:
+        print(f"fmu-hinf: error: {exc}", file=sys.stderr)
+        return 2
+    except FmuHinfError as exc:
+        print(f"fmu-hinf: error: {type(exc).__name__}: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stdout = open(os.devnull, "w")
+        return 0
+    except KeyboardInterrupt:
+        print("fmu-hinf: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,431 @@
+"""Ensembles and sweeps: grids of parameters × seeds on dask.distributed.
+
+A task is one (grid point, seed): a scenario with some fields changed, run
+once — by the numpy engine (``backend="engine"``) or by the four FMUs through
+the fmpy master (``"cosim"``). Its row depends only on its parameters and seed:
+never on the worker, the order or the number of workers. A failed task (an
+infeasible ρ, a solver failure) is a row with its reason, not a crashed sweep.
+Each grid point is designed once per sweep, as a task of its own (the design
+does not depend on the seed), and its seeds' tasks are given that design. Each
+worker stores and loads one FMU set per FMU structure once, keeps the connected
+master, and resets the FMUs between tasks (``fmi2Reset``); the controller FMU
+is handed the grid point's gains instead of repeating the synthesis.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import math
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis.performance import star_sides
+from ..analysis.trajectory import Trajectory
+from ..core.errors import InputError
+from ..core.jsonsafe import json_safe
+from ..core.scenario import Scenario
+from ..core.threads import single_threaded
+from ..fmu.interface import BuiltFmus
+from .scenario_files import scenario_from_dict, scenario_to_dict
+
+PARAMETERS = {"rho": float, "T1": float, "tN": float, "h": float, "discount": float, "margin": float,
+              "estimator": str, "method": str, "theorem3": str}
+"""What a grid may vary, with its type."""
+BACKENDS = ("engine", "cosim")
+MEASURES = ("rms_e_1", "rms_e_2", "rms_e_3", "star_lhs_2", "star_rhs_2", "star_lhs_3", "star_rhs_3")
+"""Per task: RMS |e| on each stage, and the left and right sides of (★) on stages 2 and 3 along the path."""
+TIMING_COLUMNS = ("design_time", "wall_time")
+"""Seconds: the grid point's design (shared by its seeds) and the task itself; the only columns that vary run to run."""
+RESULT_COLUMNS = ("feasible", "reason", *MEASURES, *TIMING_COLUMNS)
+"""The columns after a task's parameters and seed."""
+
+
+@dataclass(frozen=True)
+class Task:
+    index: int
+    parameters: dict
+    seed: int
+
+
+def parse_grid(specs: list[str]) -> dict:
+    """``["rho=0.8,0.9", "T1=2,3"]`` → ``{"rho": [0.8, 0.9], "T1": [2.0, 3.0]}``, checked."""
+    grid = {}
+    for spec in specs:
+        name, _, values = spec.partition("=")
+        name = name.strip()
+        if name not in PARAMETERS:
+            raise InputError("grid", f"cannot sweep {name!r}; choose from {', '.join(PARAMETERS)}")
+        if name in grid:
+            raise InputError(f"grid.{name}", "given twice; list all its values in one name=v1,v2,…")
+        if not values:
+            raise InputError(f"grid.{name}", "needs values: name=v1,v2,…")
+        try:
+            grid[name] = [PARAMETERS[name](value.strip()) for value in values.split(",")]
+        except ValueError:
+            raise InputError(f"grid.{name}", f"values must be of type {PARAMETERS[name].__name__}: {values}") from None
+        if len(set(grid[name])) < len(grid[name]):
+            raise InputError(f"grid.{name}", f"a value appears twice: {values}")
+    return grid
+
+
+def expand(grid: dict, seeds: int, base_seed: int = 0) -> list[Task]:
+    """Every grid point × seeds ``base_seed … base_seed+seeds−1``, in a fixed order."""
+    names = list(grid)
+    points = list(itertools.product(*(grid[name] for name in names))) or [()]
+    return [Task(index, dict(zip(names, point)), base_seed + s)
+            for index, (point, s) in enumerate(itertools.product(points, range(seeds)))]
+
+
+def task_scenario(scenario: Scenario, parameters: dict, seed: int) -> Scenario:
+    """The scenario of a task: tN truncates the observation (to the samples at or before it); the rest are
+    plain field changes, validated like any scenario."""
+    changes = {key: value for key, value in parameters.items() if key != "tN"}
+    if "tN" in parameters:
+        if parameters["tN"] > scenario.times[-1] + 1e-12:
+            raise InputError("grid.tN", f"{parameters['tN']:g} is after the last observation sample "
+                                        f"({scenario.times[-1]:g}); tN can only shorten the observation")
+        keep = scenario.times <= parameters["tN"] + 1e-12
+        changes.update(times=scenario.times[keep], Xr=scenario.Xr[:, keep])
+    return scenario.replace(seed=seed, **changes)
+
+
+def scenario_key(scenario: Scenario) -> str:
+    """A name for everything a scenario fixes except its seed: designs and FMU sets are cached under it."""
+    data = json_safe(scenario_to_dict(scenario.replace(seed=0)))
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def fmu_structure(scenario: Scenario, parameters: dict) -> Scenario:
+    """The scenario the FMUs of a task are built from: only tN (the number of samples) changes them.
+
+    Every other swept field, and the seed, is set on the FMUs when a task initialises them.
+    """
+    return task_scenario(scenario, {key: value for key, value in parameters.items() if key == "tN"}, scenario.seed)
+
+
+def build_fmu_sets(scenario: Scenario, tasks: list[Task], folder) -> dict:
+    """Build (or reuse) one FMU set per structure the tasks need, as bytes a worker can store anywhere.
+
+    Workers of a remote cluster need not share this machine's file system, so
+    the FMUs travel with the tasks (about 3 MB per set) instead of as paths.
+
+    Returns
+    -------
+    dict
+        ``{structure key: {"name": scenario name, "shim": bool, "files": {role: (file name, bytes)}}}``
+    """
+    from ..fmu.build import ensure_fmus
+    sets = {}
+    for task in tasks:
+        structure = fmu_structure(scenario, task.parameters)
+        key = scenario_key(structure)
+        if key not in sets:
+            built = ensure_fmus(structure, Path(folder) / f"{scenario.name}-{key}")
+            sets[key] = {"name": structure.name, "shim": built.shim,
+                         "files": {role: (path.name, path.read_bytes()) for role, path in built.paths.items()}}
+    return sets
+
+
+def _reason(exc: Exception) -> str:
+    return f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
+def design_point(scenario_data: dict, parameters: dict) -> tuple:
+    """The design of one grid point — a task of its own, run once per sweep (it does not depend on the seed).
+
+    Returns
+    -------
+    (Design or None, str, float)
+        The design, or None and the reason it failed; and the time it took.
+    """
+    from ..synthesis.pipeline import design_scenario
+    started = time.perf_counter()
+    try:
+        base = scenario_from_dict(scenario_data)
+        return design_scenario(task_scenario(base, parameters, base.seed)), "", time.perf_counter() - started
+    except Exception as exc:  # noqa: BLE001 - an infeasible point is a result
+        return None, _reason(exc), time.perf_counter() - started
+
+
+def point_key(parameters: dict) -> str:
+    return repr(sorted(parameters.items()))
+
+
+def _engine_row(scenario: Scenario, design) -> dict:
+    from ..analysis.engine import simulate
+    from ..dynamics.controller import Gains
+    run = simulate(scenario, 1, gains=Gains(design.K2, design.K3, design.P2, design.P3))
+    return _path_statistics(scenario, run, design)
+
+
+def _path_statistics(scenario: Scenario, trajectory: Trajectory, design) -> dict:
+    """Per-stage RMS |e| and both sides of (★) on stages 2 and 3 along one path (left-point rule)."""
+    row = {f"rms_e_{s}": float(value) for s, value in zip((1, 2, 3), trajectory.stage_rms_e()[0])}
+    integrals = trajectory.stage_integrals(scenario.Q, scenario.R)[:, 0]
+    z = np.concatenate([trajectory.x[0], trajectory.xr[0]], axis=1)
+    effort = design.stage3.objective == "effort"
+    for s, P in ((2, design.P2), (3, design.P3)):
+        start = z[int(np.argmax(trajectory.stage == s))]
+        lhs, rhs = star_sides(integrals, start @ P @ start, scenario.rho, s, effort)
+        row[f"star_lhs_{s}"], row[f"star_rhs_{s}"] = float(lhs), float(rhs)
+    return row
+
+
+def _worker_state() -> dict:
+    """Per-process state of this worker, kept across its tasks (and sweeps): its folder and masters."""
+    try:
+        from distributed import get_worker
+        worker = get_worker()
+    except (ImportError, ValueError):
+        worker = _SerialWorker
+    if not hasattr(worker, "fmu_hinf_state"):
+        worker.fmu_hinf_state = {"folder": Path(tempfile.mkdtemp(prefix="fmu_hinf_worker_"))}
+    return worker.fmu_hinf_state
+
+
+class _SerialWorker:
+    """Stands in for a dask worker when a sweep runs in this process."""
+
+
+def _cosim_master(scenario: Scenario, key: str, fmu_set: dict):
+    """This worker's master for one FMU set: stored and loaded once, then reset for each task."""
+    from ..cosim.master import Master
+    state = _worker_state()
+    masters = state.setdefault("masters", {})
+    if key not in masters:
+        folder = state["folder"] / key
+        folder.mkdir(parents=True, exist_ok=True)
+        paths = {}
+        for role, (name, content) in fmu_set["files"].items():
+            paths[role] = folder / name
+            paths[role].write_bytes(content)
+        masters[key] = Master(scenario, BuiltFmus(fmu_set["name"], folder, paths, fmu_set["shim"]))
+    master = masters[key]
+    master.reset(scenario)
+    return master
+
+
+def _cosim_row(scenario: Scenario, design, key: str, fmu_set: dict) -> dict:
+    master = _cosim_master(scenario, key, fmu_set)
+    master.initialize(scenario.seed, parameters={
+        # the controller FMU gets the grid point's design (made once per worker, by the same code it
+        # would run at tN) instead of repeating the synthesis for every seed
+        "controller": {"rho": scenario.rho, "T1": scenario.T1, "t_obs": scenario.times, "use_given_gains": True,
+                       "K2_given": design.K2, "K3_given": design.K3, "P2_given": design.P2, "P3_given": design.P3},
+        "reference": {"t_obs": scenario.times, "Xr_obs": scenario.Xr},
+        "exogenous": {"T1": scenario.T1, "h": scenario.h, "t_obs": scenario.times},
+    })
+    trajectory, _ = master.run()
+    return _path_statistics(scenario, trajectory, design)
+
+
+@single_threaded
+def run_task(task: Task, scenario_data: dict, design: tuple, backend: str = "engine",
+             fmu_sets: dict | None = None) -> dict:
+    """One row of the table, given its grid point's `design_point`. Failures are rows with the reason."""
+    started = time.perf_counter()
+    design, reason, design_time = design
+    row = {"task": task.index, **task.parameters, "seed": task.seed}
+    try:
+        if design is None:
+            raise _DesignFailed(reason)
+        base = scenario_from_dict(scenario_data)
+        scenario = task_scenario(base, task.parameters, task.seed)
+        if backend == "engine":
+            values = _engine_row(scenario, design)
+        else:
+            key = scenario_key(fmu_structure(base, task.parameters))
+            values = _cosim_row(scenario, design, key, fmu_sets[key])
+        row.update(feasible=True, reason="", **values)
+    except Exception as exc:  # noqa: BLE001 - a failed task is a result
+        row.update(feasible=False, reason=str(exc) if isinstance(exc, _DesignFailed) else _reason(exc),
+                   **dict.fromkeys(MEASURES, math.nan))
+    row["design_time"] = design_time
+    row["wall_time"] = time.perf_counter() - started
+    return row
+
+
+#: dask settings for sweep workers. A co-simulation task is ~150 ms of Python
+#: holding the GIL; the worker's own threads (the sampling profiler, the 20 ms
+#: admin tick, the 100 ms memory monitor) and dask's aggressive malloc trim
+#: (MALLOC_TRIM_THRESHOLD_=65536: mmap/munmap on every array) slowed the tasks of
+#: a 2-worker LocalCluster by ~35 % and the designs up to 3x against the same work
+#: in one process (example3, 60 seeds: sweep 9.4 s with dask's defaults, 6.6 s
+#: with these). Apply the same settings to the workers of a remote cluster.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "5s",
+    "distributed.nanny.pre-spawn-environ": {"MALLOC_TRIM_THRESHOLD_": None},
+}
+
+
+def local_cluster(workers: int):
+    """A dask ``LocalCluster`` of ``workers`` single-threaded processes with `LOCAL_CLUSTER_CONFIG`."""
+    import dask
+    from distributed import LocalCluster
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+
+
+def _check_scheduler(scheduler: str) -> None:
+    if scheduler in ("local", "serial"):
+        return
+    from distributed.comm.addressing import parse_address, parse_host_port
+    try:
+        scheme, location = parse_address(scheduler)
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(location)
+    except ValueError as error:
+        raise InputError("scheduler", f"{scheduler!r} is neither 'local', 'serial' nor the address of a dask "
+                         f"scheduler such as tcp://host:8786 ({error})") from None
+
+
+def _client(cluster_or_address):
+    """A dask Client; a scheduler that does not answer is the user's error, named as such."""
+    from distributed import Client
+    try:
+        return Client(cluster_or_address)
+    except (OSError, TimeoutError) as error:
+        raise InputError("scheduler", f"no dask scheduler answered at {cluster_or_address}: {error}") from None
+
+
+class _DesignFailed(Exception):
+    """The grid point has no design; its reason is the row's reason."""
+
+
+def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "engine", scheduler: str = "local",
+              workers: int = 2, folder: str = "fmu-build/sweep", progress=None) -> list[dict]:
+    """Run every task of ``grid`` × ``seeds`` and return the rows in task order.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    grid : dict
+        Swept field → values (see `parse_grid`); empty for seeds only.
+    seeds : int
+        Seeds per grid point: the scenario's seed and the ``seeds − 1`` after it.
+    backend : {"engine", "cosim"}
+        The numpy engine, or the four FMUs through the fmpy master.
+    scheduler : str
+        ``"local"`` (a dask ``LocalCluster`` of ``workers`` single-threaded
+        processes), ``"serial"`` (this process), or the address of a running
+        dask scheduler (``tcp://host:8786``) whose workers have fmu-hinf installed.
+    workers : int
+        Workers of the ``LocalCluster``; ignored otherwise.
+    folder : path
+        Where the driver builds the FMU sets (cosim).
+    progress : callable, optional
+        Called with 1 after each finished task.
+
+    Returns
+    -------
+    list of dict
+        One row per task, in task order; see `RESULT_COLUMNS`.
+    """
+    if backend not in BACKENDS:
+        raise InputError("backend", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if seeds < 1:
+        raise InputError("seeds", f"must be at least 1, got {seeds}")
+    if scheduler == "local" and workers < 1:
+        raise InputError("workers", f"must be at least 1, got {workers}")
+    _check_scheduler(scheduler)
+    tasks = expand(grid, seeds, scenario.seed)
+    for task in tasks:  # a bad value is the user's error, not a row
+        task_scenario(scenario, task.parameters, task.seed)
+    data = scenario_to_dict(scenario)
+    build = lambda: build_fmu_sets(scenario, tasks, folder) if backend == "cosim" else None  # noqa: E731
+    points = {point_key(task.parameters): task.parameters for task in tasks}
+    if scheduler == "serial":
+        fmu_sets = build()
+        designs = {key: design_point(data, parameters) for key, parameters in points.items()}
+        rows = []
+        for task in tasks:
+            rows.append(run_task(task, data, designs[point_key(task.parameters)], backend, fmu_sets))
+            if progress:
+                progress(1)
+        return rows
+    from distributed import as_completed
+    cluster = local_cluster(workers) if scheduler == "local" else None
+    try:
+        with _client(cluster if cluster is not None else scheduler) as client:
+            fmu_sets = build()  # after connecting: an unreachable scheduler fails before the build
+            shared_data = client.scatter(data, broadcast=True)
+            shared_sets = client.scatter(fmu_sets, broadcast=True) if fmu_sets else None
+            designs = {key: client.submit(design_point, shared_data, parameters, pure=False)
+                       for key, parameters in points.items()}
+            futures = [client.submit(run_task, task, shared_data, designs[point_key(task.parameters)], backend,
+                                     shared_sets, pure=False) for task in tasks]
+            rows = []
+            for future in as_completed(futures):
+                rows.append(future.result())
+                if progress:
+                    progress(1)
+    finally:
+        if cluster is not None:
+            cluster.close()
+    return sorted(rows, key=lambda row: row["task"])
+
+
+def summarise(rows: list[dict], grid: dict) -> list[dict]:
+    """Per grid point: tasks, feasible tasks, mean per-stage RMS |e| over feasible seeds, first failure reason."""
+    points = {}
+    for row in rows:
+        key = tuple(row[name] for name in grid)
+        points.setdefault(key, []).append(row)
+    summary = []
+    for key, group in points.items():
+        feasible = [row for row in group if row["feasible"]]
+        mean = [float(np.mean([row[f"rms_e_{s}"] for row in feasible])) if feasible else math.nan for s in (1, 2, 3)]
+        summary.append({"parameters": dict(zip(grid, key)), "tasks": len(group), "feasible": len(feasible),
+                        "mean_rms_e": mean, "reason": next((row["reason"] for row in group if row["reason"]), "")})
+    return summary
+
+
+def write_table(rows: list[dict], path) -> Path:
+    """The tidy table: one row per task (CSV)."""
+    path = Path(path)
+    columns = list(rows[0]) if rows else []
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=columns)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({key: (repr(value) if isinstance(value, float) else value) for key, value in row.items()})
+    return path
+
+
+def write_plots(rows: list[dict], grid: dict, folder) -> list[str]:
+    """Per swept parameter: mean per-stage RMS |e| over seeds (and the other parameters), Student-t 95 % intervals."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.stats import t as student_t
+    files = []
+    for name, values in grid.items():
+        figure, axis = plt.subplots(figsize=(6, 4))
+        positions = np.arange(len(values)) if not all(isinstance(v, float) for v in values) else np.array(values)
+        for stage in (1, 2, 3):
+            means, errors = [], []
+            for value in values:
+                sample = np.array([row[f"rms_e_{stage}"] for row in rows if row[name] == value and row["feasible"]])
+                means.append(sample.mean() if sample.size else np.nan)
+                errors.append(student_t.ppf(0.975, sample.size - 1) * sample.std(ddof=1) / np.sqrt(sample.size)
+                              if sample.size > 1 else 0.0)
+            axis.errorbar(positions, means, yerr=errors, marker="o", capsize=3, label=f"stage {stage}")
+        axis.set(xlabel=name, ylabel="RMS |e|", yscale="log", title=f"per-stage error vs {name} (95 % CI)")
+        if not all(isinstance(v, float) for v in values):
+            axis.set_xticks(positions, [str(v) for v in values])
+        axis.legend()
+        figure.tight_layout()
+        path = Path(folder) / f"sweep_{name}.png"
+        figure.savefig(path, dpi=110)
+        plt.close(figure)
+        files.append(str(path))
+    return files

@@ -1,0 +1,159 @@
+"""A scenario: a plant, a reference, weights, observations, stage times and disturbances.
+
+A :class:`Scenario` is a validated value object; every field is checked when
+it is built. Scenario *files* (TOML) and the built-in examples are read by
+:mod:`fmu_hinf.app.scenario_files`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .grid import communication_grid
+from .options import SCHEME, DesignOptions
+from .signals import SIGNALS, Signal
+from .systems import Plant
+from .validation import as_increasing, as_matrix, as_positive, as_seed, as_square, as_symmetric
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a run needs, validated on construction.
+
+    Attributes
+    ----------
+    name, title : str
+    plant : Plant
+    B3 : (n, nv3) ndarray
+        Reference disturbance input.
+    Ar_true : (n, n) ndarray
+        The reference matrix used to *simulate* xr (unknown to the controller).
+    replay : bool
+        Stage 1 reproduces the observed samples (linear interpolation between
+        sample times); after tN the reference follows ``Ar_true``.
+    Q, R : ndarray
+        Weights; Q ≥ 0 (n × n), R > 0 (nu × nu).
+    rho : float
+        Attenuation level ρ > 0.
+    times, Xr : ndarray
+        Observation times t0 … tN and samples (n × (N+1)).
+    T1, Tf, h : float
+        Switch to stage 3, final time, communication step.
+    disturbances : dict
+        ``{"v1": Signal, "v2": Signal, "v3": Signal}``.
+    seed : int
+    scheme : {"milstein", "em"}
+    design : DesignOptions
+    paper : dict
+        Values the paper reports (for reproduction checks), if any.
+    """
+
+    name: str
+    title: str
+    plant: Plant
+    B3: np.ndarray
+    Ar_true: np.ndarray
+    replay: bool
+    Q: np.ndarray
+    R: np.ndarray
+    rho: float
+    times: np.ndarray
+    Xr: np.ndarray
+    T1: float
+    Tf: float
+    h: float
+    disturbances: dict
+    seed: int = 0
+    scheme: str = SCHEME.default
+    design: DesignOptions = field(default_factory=DesignOptions)
+    paper: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        n = self.plant.n
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen dataclass)
+        set_("B3", as_matrix("reference.B3", self.B3, (n, None)))
+        set_("Ar_true", as_square("reference.Ar", self.Ar_true, n))
+        if not isinstance(self.replay, (bool, np.bool_)):
+            raise InputError("reference.replay", f"must be true or false, got {self.replay!r}")
+        set_("Q", as_symmetric("weights.Q", self.Q, n, definite="psd"))
+        set_("R", as_symmetric("weights.R", self.R, self.plant.nu, definite="pd"))
+        set_("rho", as_positive("rho", self.rho))
+        times = as_increasing("observation.times", self.times)
+        set_("times", times)
+        set_("Xr", as_matrix("observation.Xr", self.Xr, (n, times.size)))
+        if times.size - 1 < n:
+            raise InputError("observation.Xr", f"N = {times.size - 1} difference samples for n = {n} states; "
+                                               f"Theorem 1 needs N ≥ n (at least {n + 1} observed states)")
+        tN = times[-1]
+        set_("T1", as_positive("stages.T1", self.T1))
+        set_("Tf", as_positive("stages.Tf", self.Tf))
+        set_("h", as_positive("stages.h", self.h))
+        if not self.T1 > tN:
+            raise InputError("stages.T1", f"must be later than tN = {tN:g} (the last observation time), got {self.T1:g}")
+        if not self.Tf > self.T1:
+            raise InputError("stages.Tf", f"must be later than T1 = {self.T1:g}, got {self.Tf:g}")
+        if self.h > self.Tf - times[0]:
+            raise InputError("stages.h", f"the communication step {self.h:g} exceeds the horizon")
+        SCHEME.check(self.scheme)
+        set_("seed", as_seed("seed", self.seed))
+        if not isinstance(self.design, DesignOptions):
+            raise InputError("design", f"must be DesignOptions, got {type(self.design).__name__}")
+        expected = dict(zip(SIGNALS, (self.plant.nv1, self.plant.nv2, self.B3.shape[1])))
+        if set(self.disturbances) != set(SIGNALS):
+            raise InputError("disturbances", f"needs exactly the signals {', '.join(SIGNALS)}")
+        for name, signal in self.disturbances.items():
+            if not isinstance(signal, Signal) or signal.size != expected[name]:
+                raise InputError(f"disturbances.{name}", f"must be a signal with {expected[name]} components")
+        feedback = [name for name, signal in self.disturbances.items() if signal.is_feedback]
+        if feedback and len(feedback) != len(SIGNALS):
+            raise InputError(f"disturbances.{feedback[0]}", "the worst-case disturbance v* = M(P)⁻¹(B̃1'P + B̃2'PÃ1)x̃ "
+                                                           "is one feedback for v = [v1; v2; v3]: choose it for all three "
+                                                           "signals or for none")
+
+    # -- derived quantities ---------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return self.plant.n
+
+    @property
+    def t0(self) -> float:
+        return float(self.times[0])
+
+    @property
+    def tN(self) -> float:
+        return float(self.times[-1])
+
+    @property
+    def nv(self) -> int:
+        """Size of v = [v1; v2; v3]."""
+        return sum(signal.size for signal in self.disturbances.values())
+
+    @property
+    def worst_case(self) -> bool:
+        """True when the disturbance is the worst-case feedback v*."""
+        return self.disturbances["v1"].is_feedback
+
+    @property
+    def deterministic(self) -> bool:
+        """True when every disturbance is a function of time (no band-limited noise, no worst case):
+        the reference is then the same on every path."""
+        return not self.worst_case and not any(signal.is_random for signal in self.disturbances.values())
+
+    @property
+    def xr0(self) -> np.ndarray:
+        return self.Xr[:, 0].copy()
+
+    def grid(self) -> np.ndarray:
+        """The communication grid (see :func:`fmu_hinf.core.grid.communication_grid`)."""
+        return communication_grid(self.times, self.T1, self.Tf, self.h)
+
+    def replace(self, **changes) -> "Scenario":
+        """A copy with some fields changed, validated again (``rho``, ``T1``, ``seed``, design options …)."""
+        design_changes = {key: changes.pop(key) for key in list(changes) if key in DesignOptions.__dataclass_fields__}
+        if design_changes:
+            changes["design"] = dataclasses.replace(self.design, **design_changes)
+        return dataclasses.replace(self, **changes)

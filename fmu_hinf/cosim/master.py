@@ -1,0 +1,385 @@
+"""The fmpy co-simulation master: the four FMUs of a scenario on the scenario's communication grid.
+
+At each communication point t_k of the grid (which lands exactly on every
+sample time, tN, T1 and Tf) the master moves values along the wiring table
+(:mod:`.wiring`):
+
+``gauss-seidel`` (default)
+    read the outputs of the units without direct feedthrough (plant,
+    reference, source), give the controller its inputs, read its answer
+    (direct feedthrough, no delay), give the other units theirs, then step
+    every FMU;
+``jacobi``
+    read every output first, then set every input and step — what many
+    external masters do. The controller then answers the inputs of the
+    previous point: a one-step delay of u, the engine's ``control_delay=1``.
+
+The Brownian increments and disturbances come from the master itself — the
+engine's generator, so the same seed gives the same numbers as the
+ExogenousSource FMU and the numpy engine — or, with ``exogenous="fmu"``, from
+the ExogenousSource FMU. The hot loop resolves value references once and
+calls the FMUs through functions bound once (:meth:`.Unit.bind`), each
+checking its status.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..analysis.noise import exogenous_inputs
+from ..analysis.performance import rms, window_integrals
+from ..analysis.trajectory import Trajectory
+from ..core.errors import CosimulationError, InputError
+from ..core.scenario import Scenario
+from ..core.signals import SIGNALS
+from ..core.threads import single_threaded
+from ..dynamics.controller import stage_at
+from ..fmu.interface import CONTROLLER, INTERFACES, BuiltFmus, dimensions
+from .unit import Unit
+from .wiring import element_links
+
+ORDERINGS = ("gauss-seidel", "jacobi")
+EXOGENOUS = ("master", "fmu")
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Cosimulation:
+    """Result of one co-simulation run."""
+
+    scenario: str
+    seed: int
+    ordering: str
+    exogenous: str
+    trajectory: Trajectory
+    controller: dict
+    switches: list
+    wall_time: float
+    steps: int
+    fork: dict | None = None
+    messages: list = field(default_factory=list)
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.wall_time if self.wall_time > 0 else float("inf")
+
+    def stage_rms_e(self) -> list[float]:
+        """RMS |e| per stage (left-point rule over the recorded steps)."""
+        return self.trajectory.stage_rms_e()[0].tolist()
+
+
+def _interface(scenario: Scenario) -> dict:
+    """What fixes the FMUs' variable lists."""
+    return dimensions(scenario)
+
+
+class _Values:
+    """One ctypes array of Real values with typed views into it (a unit's outputs, or its inputs)."""
+
+    def __init__(self, size: int):
+        self.buffer = (ctypes.c_double * max(size, 1))()
+        self.values = np.ctypeslib.as_array(self.buffer)[:size]
+
+
+class Master:
+    """The four FMUs of a scenario, instantiated and connected, ready to run.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    fmus : BuiltFmus
+        The scenario's FMUs (from :func:`fmu_hinf.fmu.build.build_fmus`).
+    logging_on : bool
+        fmi2Instantiate's loggingOn; FMU messages go to the ``fmu_hinf.fmu.*`` loggers.
+    exogenous : {"master", "fmu"}
+        Where dW and the disturbances come from.
+    """
+
+    def __init__(self, scenario: Scenario, fmus: BuiltFmus, *, logging_on: bool = False, exogenous: str = "master"):
+        if exogenous not in EXOGENOUS:
+            raise InputError("exogenous", f"unknown source {exogenous!r}; choose one of {', '.join(EXOGENOUS)}")
+        if not isinstance(scenario, Scenario):
+            raise InputError("scenario", f"expected a Scenario, got {type(scenario).__name__}")
+        self.scenario, self.fmus, self.exogenous = scenario, fmus, exogenous
+        self.units = {}
+        try:
+            for role, path in fmus.paths.items():
+                if role != "exogenous" or exogenous == "fmu":
+                    self.units[role] = Unit(path, role, logging_on=logging_on)
+        except Exception:
+            self.close()
+            raise
+        self.times = scenario.grid()
+        self._connect()
+
+    def _connect(self) -> None:
+        """Value references, buffers and gather indices for every connection of the wiring table."""
+        links = element_links(self.scenario)
+        sources: dict[str, list[str]] = {}
+        for start_role, start, _, _ in links:
+            if start not in sources.setdefault(start_role, []):
+                sources[start_role].append(start)
+        offsets, total = {}, 0
+        for role, elements in sources.items():
+            offsets[role] = total
+            total += len(elements)
+        self._outputs = _Values(total)
+        position = {(role, element): offsets[role] + index for role, elements in sources.items()
+                    for index, element in enumerate(elements)}
+        self._reads, self._writes = {}, {}
+        for role, elements in sources.items():
+            if role not in self.units:
+                continue
+            unit = self.units[role]
+            refs = [unit.refs(element)[0] for element in elements]
+            view = (ctypes.c_double * len(refs)).from_buffer(self._outputs.buffer, 8 * offsets[role])
+            self._reads[role] = (unit.bind("fmi2GetReal"), (ctypes.c_uint * len(refs))(*refs), len(refs), view)
+        targets: dict[str, list[tuple[str, int]]] = {}
+        for start_role, start, end_role, end in links:
+            targets.setdefault(end_role, []).append((end, position[(start_role, start)]))
+        for role, entries in targets.items():
+            unit = self.units[role]
+            refs = [unit.refs(end)[0] for end, _ in entries]
+            values = _Values(len(refs))
+            self._writes[role] = (unit.bind("fmi2SetReal"), (ctypes.c_uint * len(refs))(*refs), len(refs),
+                                  values, np.array([index for _, index in entries]))
+        self._exogenous_slice = slice(offsets.get("exogenous", 0), offsets.get("exogenous", 0)
+                                      + len(sources.get("exogenous", [])))
+        feedthrough = {role: INTERFACES[role].feedthrough for role in self.units}
+        # the units whose outputs answer their inputs at once (the controller) are read after those inputs are set
+        self._order = {(kind, late): [role for role in self.units if feedthrough[role] == late and role in table]
+                       for kind, table in (("read", self._reads), ("write", self._writes)) for late in (False, True)}
+        self._steps = [unit.bind("fmi2DoStep") for unit in self.units.values()]
+        controller = self.units["controller"]
+        self._stage_get = controller.bind("fmi2GetInteger")
+        self._stage_refs = (ctypes.c_uint * 1)(controller.refs("stage")[0])
+        self._stage_value = (ctypes.c_int * 1)()
+        n = self.scenario.n
+        self._record = {"x": [position[("plant", f"x[{i}]")] for i in range(1, n + 1)],
+                        "xr": [position[("reference", f"xr[{i}]")] for i in range(1, n + 1)],
+                        "u": [position[("controller", f"u[{k}]")] for k in range(1, self.scenario.plant.nu + 1)]}
+        v_source = "controller" if self.scenario.worst_case else "exogenous"
+        v_names = ([f"v_worst[{k}]" for k in range(1, self.scenario.nv + 1)] if self.scenario.worst_case else
+                   [element for element in sources["exogenous"] if element != "dW"])
+        self._record["v"] = [position[(v_source, element)] for element in v_names]
+        self._record["dW"] = position[("exogenous", "dW")] if "exogenous" in sources else None
+
+    def reset(self, scenario: Scenario | None = None) -> None:
+        """fmi2Reset every FMU, ready to initialise again — for a new task on the same FMUs.
+
+        ``scenario`` may replace the scenario as long as the FMUs fit it (the same
+        dimensions and number of samples): ρ, T1, h, the seed or the design
+        options may differ; the grid follows the new scenario.
+        """
+        if scenario is not None and _interface(scenario) != _interface(self.scenario):
+            raise InputError("scenario", f"{scenario.name!r} does not fit the loaded FMUs (dimensions, number "
+                                         f"of samples or disturbance sizes differ); build FMUs for it")
+        for unit in self.units.values():
+            unit.reset()
+        if scenario is not None:
+            self.scenario = scenario
+            self.times = scenario.grid()
+
+    def initialize(self, seed: int | None = None, parameters: dict | None = None) -> None:
+        """Initialise every FMU; ``parameters`` maps a role to ``{name: value}`` set during initialization."""
+        s = self.scenario
+        seed = s.seed if seed is None else seed
+        for role, unit in self.units.items():
+            values = dict((parameters or {}).get(role, {}))
+            if role == "exogenous":
+                values["seed"] = seed
+            unit.initialize(s.t0, s.Tf, values)
+        self.seed = seed
+        self.inputs = None
+        if self.exogenous == "master":
+            inputs = exogenous_inputs(s, self.times, 1, seed=seed)
+            # per step: [dW, v1, v2, v3], in the order the source's outputs sit in the output buffer
+            columns = [inputs.v[name][0] if inputs.v[name].ndim == 3 else inputs.v[name] for name in SIGNALS
+                       if not s.worst_case]
+            self.inputs = np.column_stack([inputs.dW[0]] + columns)
+
+    def close(self) -> None:
+        for unit in self.units.values():
+            unit.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- one communication point -------------------------------------------------------
+    def _read(self, roles) -> None:
+        for role in roles:
+            get, refs, size, view = self._reads[role]
+            get(refs, size, view)
+
+    def _write(self, roles) -> None:
+        outputs = self._outputs.values
+        for role in roles:
+            set_, refs, size, values, gather = self._writes[role]
+            values.values[:] = outputs[gather]
+            set_(refs, size, values.buffer)
+
+    def _stage(self) -> int:
+        self._stage_get(self._stage_refs, 1, self._stage_value)
+        return self._stage_value[0]
+
+    def run(self, *, ordering: str = "gauss-seidel", start: int = 0, stop: int | None = None,
+            record: Trajectory | None = None, T1: float | None = None, progress=None) -> tuple[Trajectory, list]:
+        """Step grid points ``start … stop`` (default: all) and record each one.
+
+        Each stage switch the controller reports is logged and checked against
+        the schedule (tN and ``T1``, by default the scenario's).
+        """
+        if ordering not in ORDERINGS:
+            raise InputError("ordering", f"unknown ordering {ordering!r}; choose one of {', '.join(ORDERINGS)}")
+        s, times = self.scenario, self.times
+        stop = times.size - 1 if stop is None else stop
+        trajectory = record or Trajectory.empty(times, 1, s.n, s.plant.nu, s.nv)
+        switches, previous_stage = [], None
+        T1 = s.T1 if T1 is None else T1
+        outputs, record_at = self._outputs.values, self._record
+        jacobi = ordering == "jacobi"
+        exogenous = self._exogenous_slice
+        for k in range(start, stop):
+            t, h = times[k], times[k + 1] - times[k]
+            if self.inputs is not None:
+                outputs[exogenous] = self.inputs[k]
+            # the controller's stage is read with its outputs: under Jacobi before its new inputs arrive
+            order = self._order
+            if jacobi:
+                self._read(order["read", False] + order["read", True])
+                stage = self._stage()
+                self._write(order["write", True] + order["write", False])
+            else:
+                self._read(order["read", False])
+                self._write(order["write", True])
+                self._read(order["read", True])
+                stage = self._stage()
+                self._write(order["write", False])
+            if stage != previous_stage:
+                # under Jacobi the controller answers the inputs of the previous point
+                answered = times[k - 1] if jacobi and k > 0 else t
+                expected = stage_at(answered, s.tN, T1)
+                switches.append({"time": float(t), "stage": stage, "expected": expected})
+                log.info("t = %.6g: controller reports stage %d (schedule: %d)", t, stage, expected)
+                if stage != expected:
+                    raise CosimulationError(f"at t = {t:g} the controller reports stage {stage}, the schedule says "
+                                            f"{expected}")
+                previous_stage = stage
+            trajectory.x[0, k], trajectory.xr[0, k] = outputs[record_at["x"]], outputs[record_at["xr"]]
+            trajectory.u[0, k], trajectory.v[0, k] = outputs[record_at["u"]], outputs[record_at["v"]]
+            trajectory.dW[0, k], trajectory.stage[k] = outputs[record_at["dW"]], stage
+            for do_step in self._steps:
+                do_step(t, h, 1)
+            if progress is not None:
+                progress(1)
+        if stop == times.size - 1:  # the final point
+            self._read(self._order["read", False])
+            trajectory.x[0, -1], trajectory.xr[0, -1] = outputs[record_at["x"]], outputs[record_at["xr"]]
+        return trajectory, switches
+
+    def save_states(self) -> dict:
+        return {role: unit.save_state() for role, unit in self.units.items()}
+
+    def restore_states(self, states: dict) -> None:
+        for role, data in states.items():
+            self.units[role].restore_state(data)
+
+    def controller_summary(self) -> dict:
+        """The controller's design outputs (Âr, gains, certificate margins, ρ of K3), matrices as lists of rows."""
+        unit = self.units["controller"]
+        summary = {}
+        for name in CONTROLLER.summary_outputs:
+            value = unit.get(name)
+            summary[name] = np.asarray(value, dtype=float).reshape(unit.shape(name) or ()).tolist()
+        return summary
+
+
+@single_threaded
+def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = None, ordering: str = "gauss-seidel",
+                     exogenous: str = "master", fork: bool = False, logging_on: bool = False,
+                     progress=None) -> Cosimulation:
+    """Co-simulate a scenario's four FMUs from t0 to Tf; optionally fork at T1.
+
+    The fork saves every FMU's state at T1 and runs both continuations under
+    the same noise: switching to stage 3 (the schedule) and staying in
+    stage 2 (the controller's T1 moved past Tf). It reports the tracking error
+    ∫|e|² and RMS |e| of each on [T1, Tf].
+
+    Parameters
+    ----------
+    scenario : Scenario
+    fmus : BuiltFmus
+        The scenario's FMUs (see :func:`fmu_hinf.fmu.build.build_fmus`).
+    seed : int, optional
+        Overrides the scenario's seed.
+    ordering : {"gauss-seidel", "jacobi"}
+    exogenous : {"master", "fmu"}
+    fork : bool
+    logging_on : bool
+    progress : callable, optional
+        Called with 1 after each step.
+
+    Returns
+    -------
+    Cosimulation
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from fmu_hinf import build_fmus, load_scenario
+    >>> scenario = load_scenario("example1")
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     result = run_cosimulation(scenario, build_fmus(scenario, folder))
+    >>> [(switch["time"], switch["stage"]) for switch in result.switches]
+    [(0.0, 1), (1.0, 2), (3.0, 3)]
+    """
+    with Master(scenario, fmus, logging_on=logging_on, exogenous=exogenous) as master:
+        master.initialize(seed)
+        started = time.perf_counter()
+        times = master.times
+        k1 = int(np.searchsorted(times, scenario.T1))
+        if not fork:
+            trajectory, switches = master.run(ordering=ordering, progress=progress)
+            forked = None
+        else:
+            trajectory, switches = master.run(ordering=ordering, stop=k1, progress=progress)
+            states = master.save_states()
+            _, later = master.run(ordering=ordering, start=k1, record=trajectory, progress=progress)
+            switches += [entry for entry in later if entry["stage"] != switches[-1]["stage"]]
+        summary = master.controller_summary()
+        if fork:
+            master.restore_states(states)
+            never = scenario.Tf + 10 * scenario.h
+            master.units["controller"].set("T1", never)
+            stay = Trajectory.empty(times, 1, scenario.n, scenario.plant.nu, scenario.nv)
+            master.run(ordering=ordering, start=k1, record=stay, T1=never, progress=progress)
+            forked = _fork_report(scenario, trajectory, stay, k1)
+        wall = time.perf_counter() - started
+        messages = [message for unit in master.units.values() for message in unit.messages]
+    return Cosimulation(scenario.name, master.seed, ordering, exogenous, trajectory, summary, switches, wall,
+                        times.size - 1, forked, messages)
+
+
+def _fork_report(scenario: Scenario, scheduled: Trajectory, stay: Trajectory, k1: int) -> dict:
+    """∫|e|² and RMS |e| on [T1, Tf] of both continuations (the same evaluator as every other statistic)."""
+    times = scheduled.t
+    window = np.arange(times.size - 1) >= k1
+    duration = times[-1] - times[k1]
+
+    def errors(trajectory: Trajectory) -> dict:
+        identity, control = np.eye(scenario.n), np.eye(scenario.plant.nu)
+        integral = float(window_integrals(times, trajectory.x, trajectory.xr, trajectory.u, trajectory.v, window,
+                                          identity, control)[1, 0])
+        return {"integral_e2": integral, "rms_e": float(rms(integral, duration))}
+
+    stage3, stage2 = errors(scheduled), errors(stay)
+    return {"T1": float(times[k1]), "stage3": stage3, "stay_in_stage2": stage2,
+            "ratio_rms": stage3["rms_e"] / stage2["rms_e"] if stage2["rms_e"] > 0 else float("nan")}

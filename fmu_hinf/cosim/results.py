@@ -1,0 +1,48 @@
+"""What a co-simulation leaves behind as data: the CSV in the FMI cross-check layout and the JSON summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis.trajectory import Trajectory
+from ..core.scenario import Scenario
+from ..core.signals import SIGNALS
+from ..fmu.interface import element_names
+from .master import Cosimulation
+
+
+def csv_columns(scenario: Scenario) -> list[str]:
+    """The CSV's header: time, x, xr, u, e, stage, dW and the disturbances (FMI element names)."""
+    plant = scenario.plant
+    names = lambda base, size: [name for name, _ in element_names(base, (size,))]  # noqa: E731
+    return (["time"] + names("x", plant.n) + names("xr", plant.n) + names("u", plant.nu) + names("e", plant.n)
+            + ["stage", "dW"] + [name for signal in SIGNALS for name in names(signal, scenario.disturbances[signal].size)])
+
+
+def write_csv(path, trajectory: Trajectory, scenario: Scenario) -> Path:
+    """One path of a trajectory in the FMI cross-check CSV layout (``fmpy.util.read_csv`` reads it).
+
+    Control, stage, increment and disturbances are those of the step starting
+    at each point; the last point (Tf) repeats the last step's values.
+    """
+    held = lambda values: np.concatenate([values, values[-1:]])  # noqa: E731
+    table = np.column_stack([trajectory.t, trajectory.x[0], trajectory.xr[0], held(trajectory.u[0]),
+                             trajectory.e[0], held(trajectory.stage.astype(float)), held(trajectory.dW[0]),
+                             held(trajectory.v[0])])
+    path = Path(path)
+    header = ",".join(f'"{name}"' for name in csv_columns(scenario))
+    np.savetxt(path, table, delimiter=",", header=header, comments="", fmt="%.17g")
+    return path
+
+
+def summary(result: Cosimulation, scenario: Scenario, files: dict | None = None) -> dict:
+    """The JSON summary of a run."""
+    return {
+        "scenario": scenario.name, "title": scenario.title, "seed": result.seed, "ordering": result.ordering,
+        "exogenous": result.exogenous, "stage_rms_e": result.stage_rms_e(), "switches": result.switches,
+        **result.controller, "fork": result.fork, "wall_time": result.wall_time, "steps": result.steps,
+        "steps_per_second": result.steps_per_second, "files": files or {},
+        "warnings": [m.text for m in result.messages if m.status >= 1],
+    }

@@ -1,0 +1,306 @@
+"""Build the four Python-source FMUs of a scenario: configuration, bundle, unique names, shim, validation.
+
+Each FMU carries
+
+* its slave script from ``fmus/<Model>/slave.py``, under a module and class
+  name unique to this build (two FMUs whose scripts share a module name break
+  each other in one process);
+* the import closure of that script in ``fmu_hinf`` (:mod:`.bundle`), under a
+  package name unique to the FMU, so it runs in any process with numpy and
+  scipy, never picks up another version of the package, and never depends on
+  another FMU's extraction folder;
+* ``fmu_hinf_config.json``: dimensions, start values, DefaultExperiment, all
+  from the FMU's :class:`~fmu_hinf.fmu.interface.Interface`;
+* the binary: the shim of ``fmi_shim.c`` (FMI statuses from what the slave
+  logs; libpython promoted to global scope in hosts without Python), in front
+  of pythonfmu's own binary. ``plain=True`` keeps pythonfmu's binary alone.
+
+A build writes into a temporary folder, validates every FMU there, and only
+then moves the files into place and writes the manifest, which records each
+file's hash: an interrupted build leaves the previous FMUs or none, never a mix.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import site
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from pathlib import Path
+
+from ..core.errors import BuildError
+from ..core.scenario import Scenario
+from .bundle import PACKAGE, PACKAGE_ROOT, closure_files, digest, fmus_source_folder
+from .interface import CONFIG_FILE, INTERFACES, BuiltFmus, dimensions
+
+SHIM_SOURCE = Path(__file__).resolve().parent / "fmi_shim.c"
+DEFAULT_FOLDER = Path("fmu-build")
+"""Where ``fmu-hinf build`` writes by default (git-ignored)."""
+MANIFEST = "build.json"
+FILE_MODE = 0o644
+"""Permissions of every file inside a built FMU: readable by every user that extracts it."""
+
+
+def slave_source(role: str) -> Path:
+    """``fmus/<Model>/slave.py`` of a role."""
+    return fmus_source_folder() / INTERFACES[role].model_identifier / "slave.py"
+
+
+def slave_configs(scenario: Scenario) -> dict:
+    """The configuration of each slave: dimensions, start values, DefaultExperiment, description.
+
+    Raises
+    ------
+    BuildError
+        When a variable's start value is missing or does not fit its shape.
+    """
+    experiment = {"start": scenario.t0, "stop": scenario.Tf, "step": scenario.h}
+    title = f"{scenario.name}: {scenario.title}" if scenario.title else scenario.name
+    configs = {}
+    for role, interface in INTERFACES.items():
+        try:
+            starts = interface.start_values(scenario)
+        except (TypeError, ValueError) as error:
+            raise BuildError(f"{interface.model_identifier}: a start value is missing or does not fit its "
+                             f"variable: {error}") from None
+        configs[role] = {"description": f"{interface.description} — scenario {title}",
+                         "dimensions": dimensions(scenario), "default_experiment": experiment,
+                         "start": {name: value.tolist() for name, value in starts.items()},
+                         **(interface.resources(scenario) if interface.resources else {})}
+    return configs
+
+
+def slave_digest(role: str, config: dict, plain: bool) -> str:
+    """Names one built slave: its source, the package modules it imports, its configuration, its binary."""
+    script = slave_source(role)
+    files = closure_files([script])
+    binary = "plain" if plain else SHIM_SOURCE.read_text(encoding="utf-8")
+    return digest(files, PACKAGE_ROOT, script.read_text(encoding="utf-8"), json.dumps(config, sort_keys=True), binary)
+
+
+def _bundle(folder: Path, name: str, role: str) -> Path:
+    """Copy the import closure of the role's slave into ``folder/name`` (the package renamed)."""
+    target = folder / name
+    for path in closure_files([slave_source(role)]):
+        destination = target / path.relative_to(PACKAGE_ROOT)
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, destination)
+    return target
+
+
+def _slave_script(folder: Path, role: str, bundle: str, unique: str) -> Path:
+    class_name = INTERFACES[role].model_identifier
+    source = slave_source(role).read_text(encoding="utf-8")
+    source = re.sub(rf"^(\s*(?:from|import)\s+){PACKAGE}\b", lambda match: match.group(1) + bundle, source,
+                    flags=re.MULTILINE)
+    if f"class {class_name}(" not in source:
+        raise BuildError(f"{slave_source(role)} does not define class {class_name}")
+    source = source.replace(f"class {class_name}(", f"class {class_name}_{unique}(", 1)
+    path = folder / f"{class_name}_{unique}.py"
+    path.write_text(_REQUIREMENTS_CHECK + source, encoding="utf-8")
+    return path
+
+
+_REQUIREMENTS_CHECK = '''# added by fmu-hinf build: say clearly what is missing when the host's Python lacks a package
+try:
+    import numpy, scipy  # noqa: E401,F401
+except ImportError as _missing:
+    import sys as _sys
+    _lines = [line.strip() for line in str(_missing).splitlines() if line.strip()]
+    raise ImportError(f"this FMU needs numpy and scipy (and cvxpy for the LMI route), but the Python that runs "
+                      f"it ({_sys.version.split()[0]}, prefix {_sys.prefix}) cannot import them; set PYTHONHOME and "
+                      f"PYTHONPATH to an environment that has them (sys.path = {_sys.path}). "
+                      f"The import error: {_lines[-1] if _lines else type(_missing).__name__}") from None
+
+'''
+
+
+def python_library() -> str | None:
+    """The interpreter's shared libpython, for the shim to promote in hosts without Python."""
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        return None
+    path = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME")
+    return str(path) if path.exists() else None
+
+
+def python_environment() -> list[str]:
+    """The site-packages folders of the building interpreter (a venv's included): what a host
+    without Python of its own needs on PYTHONPATH to find numpy and scipy."""
+    folders = site.getsitepackages() + ([site.getusersitepackages()] if site.ENABLE_USER_SITE else [])
+    return [folder for folder in folders if Path(folder).is_dir()]
+
+
+def compile_shim(target: Path, inner_name: str, *, link_python: bool = True) -> None:
+    """Compile ``fmi_shim.c`` into ``target`` (needs a C compiler: cc)."""
+    import fmpy
+
+    headers = Path(fmpy.__file__).parent / "c-code"
+    command = ["cc", "-shared", "-fPIC", "-O2", f"-I{headers}", f'-DINNER_LIBRARY="{inner_name}"']
+    library = python_library() if link_python else None
+    if library:
+        command += [f'-DPYTHON_LIBRARY="{library}"', f'-DPYTHON_HOME="{sys.base_prefix}"',
+                    f'-DPYTHON_PATH="{os.pathsep.join(python_environment())}"']
+    # -z nodelete: the exit handler the shim registers must outlive fmpy's dlclose
+    command += [str(SHIM_SOURCE), "-o", str(target), "-Wl,-z,nodelete", "-ldl"]
+    try:
+        subprocess.run(command, check=True, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise BuildError("no C compiler (cc) found; install one or build with plain=True") from None
+    except subprocess.CalledProcessError as exc:
+        raise BuildError(f"compiling the FMU shim failed:\n{exc.stderr}") from None
+
+
+def _entry(name: str, date_time=(2020, 1, 1, 0, 0, 0)) -> zipfile.ZipInfo:
+    info = zipfile.ZipInfo(name, date_time)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = (0o40755 if name.endswith("/") else 0o100000 | FILE_MODE) << 16
+    return info
+
+
+def rewrite_archive(fmu: Path, renames: dict | None = None, additions: dict | None = None) -> None:
+    """Rewrite an FMU archive with every entry readable by all (``FILE_MODE``), renaming and adding entries."""
+    renames, additions = renames or {}, additions or {}
+    rewritten = fmu.with_suffix(".rewrite")
+    with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as target:
+        for item in source.infolist():
+            target.writestr(_entry(renames.get(item.filename, item.filename), item.date_time),
+                            source.read(item.filename))
+        for name, data in additions.items():
+            target.writestr(_entry(name), data)
+    os.replace(rewritten, fmu)
+
+
+def _install_shim(fmu: Path, identifier: str, work: Path, link_python: bool) -> None:
+    inner = f"{identifier}.pythonfmu.so"
+    shim = work / f"{identifier}.shim.so"
+    compile_shim(shim, inner, link_python=link_python)
+    binary = f"binaries/linux64/{identifier}.so"
+    rewrite_archive(fmu, renames={binary: f"binaries/linux64/{inner}"}, additions={binary: shim.read_bytes()})
+
+
+def validate(fmu: Path) -> list[str]:
+    """Problems ``fmpy.validation.validate_fmu`` finds (an empty list when there are none)."""
+    from fmpy.validation import validate_fmu
+    return list(validate_fmu(str(fmu)))
+
+
+def file_hash(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def build_fmus(scenario: Scenario, folder=None, *, plain: bool = False, link_python: bool = True,
+               check: bool = True) -> BuiltFmus:
+    """Build the plant, reference, exogenous-source and controller FMUs of a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    folder : path, optional
+        Output folder (default ``fmu-build/<scenario>``).
+    plain : bool
+        Keep pythonfmu's binary alone (no status shim, no libpython promotion).
+    link_python : bool
+        Let the shim promote libpython in hosts that have no Python.
+    check : bool
+        Validate each FMU with ``fmpy.validation.validate_fmu``; problems raise.
+
+    Returns
+    -------
+    BuiltFmus
+
+    Raises
+    ------
+    BuildError
+        When an FMU cannot be built or does not validate; the folder then
+        holds what it held before.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from fmu_hinf import load_scenario
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     built = build_fmus(load_scenario("example1"), folder)
+    ...     sorted(path.name for path in built.paths.values())
+    ['ExogenousSource.fmu', 'HybridHinfController.fmu', 'ReferenceTrajectory.fmu', 'StochasticPlant.fmu']
+    """
+    from pythonfmu.builder import FmuBuilder
+
+    folder = Path(folder) if folder is not None else DEFAULT_FOLDER / scenario.name
+    folder.mkdir(parents=True, exist_ok=True)
+    configs = slave_configs(scenario)
+    digests = {role: slave_digest(role, configs[role], plain) for role in INTERFACES}
+    with tempfile.TemporaryDirectory(prefix="fmu_hinf_build_") as temporary:
+        work = Path(temporary)
+        built = {}
+        for role, interface in INTERFACES.items():
+            identifier = interface.model_identifier
+            # one bundle per FMU: a module another FMU imported first would point into that FMU's
+            # extraction folder, which its host may delete (fmpy.simulate_fmu does)
+            bundle = f"fmuhinf_{digests[role]}"
+            stage = work / role
+            stage.mkdir()
+            _bundle(stage, bundle, role)
+            (stage / CONFIG_FILE).write_text(json.dumps(configs[role], sort_keys=True), encoding="utf-8")
+            script = _slave_script(stage, role, bundle, digests[role])
+            try:
+                path = Path(FmuBuilder.build_FMU(script, dest=stage / "out",
+                                                 project_files=[stage / CONFIG_FILE, stage / bundle],
+                                                 canGetAndSetFMUstate=True, canSerializeFMUstate=True))
+            except Exception as error:  # noqa: BLE001 - pythonfmu raises plain exceptions
+                raise BuildError(f"pythonfmu could not build {identifier}: {error}") from None
+            finally:
+                sys.modules.pop(script.stem, None)
+            if plain:
+                rewrite_archive(path)
+            else:
+                _install_shim(path, identifier, stage, link_python)
+            if check:
+                problems = validate(path)
+                if problems:
+                    raise BuildError(f"{identifier}.fmu does not validate:\n  " + "\n  ".join(problems))
+            built[role] = path
+        paths = {}
+        for role, path in built.items():
+            target = folder / f"{INTERFACES[role].model_identifier}.fmu"
+            staged = target.with_suffix(".fmu.part")
+            shutil.copyfile(path, staged)
+            os.replace(staged, target)
+            paths[role] = target
+    manifest = {"scenario": scenario.name, "plain": plain, "fmus": {
+        role: {"file": path.name, "digest": digests[role], "sha256": file_hash(path)} for role, path in paths.items()}}
+    staged = folder / f"{MANIFEST}.part"
+    staged.write_text(json.dumps(manifest, indent=2), encoding="utf-8")
+    os.replace(staged, folder / MANIFEST)
+    return BuiltFmus(scenario.name, folder, paths, not plain)
+
+
+def current_fmus(scenario: Scenario, folder, *, plain: bool = False) -> BuiltFmus | None:
+    """The FMUs in ``folder`` when the manifest says they are this scenario's, built from today's sources,
+    and every file still has the hash the manifest recorded; None otherwise."""
+    folder = Path(folder)
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+        entries = {role: manifest["fmus"][role] for role in INTERFACES}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    configs = slave_configs(scenario)
+    for role, entry in entries.items():
+        path = folder / entry.get("file", "")
+        if (entry.get("digest") != slave_digest(role, configs[role], plain) or not path.is_file()
+                or entry.get("sha256") != file_hash(path)):
+            return None
+    return BuiltFmus(scenario.name, folder, {role: folder / entry["file"] for role, entry in entries.items()},
+                     not plain)
+
+
+def ensure_fmus(scenario: Scenario, folder=None, *, plain: bool = False) -> BuiltFmus:
+    """The scenario's FMUs in ``folder``: reused when they are current (`current_fmus`), else built."""
+    folder = Path(folder) if folder is not None else DEFAULT_FOLDER / scenario.name
+    return current_fmus(scenario, folder, plain=plain) or build_fmus(scenario, folder, plain=plain)

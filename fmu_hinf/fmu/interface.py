@@ -1,0 +1,342 @@
+"""The interface of the four FMUs, written once: every variable, its shape, start value, meaning and code.
+
+Each :class:`Interface` is the only source of one FMU's variables. The Python
+slaves register them from it, the build writes their start values from it (a
+variable without one is a build error), the native FMUs are generated from
+it, the host side reads the names it connects from it, and the FMU reference
+in the documentation is printed from it (``tools/fmu_reference.py``).
+
+Array variables carry FMI 2.0 scalar names, 1-based: ``x[1]``, ``A[1,2]``.
+
+Examples
+--------
+>>> CONTROLLER.variable("u").depends_on
+('x', 'xr')
+>>> [name for name, _ in element_names("A", (2, 2))]
+['A[1,1]', 'A[1,2]', 'A[2,1]', 'A[2,2]']
+>>> PLANT.variable("scheme").full_description()
+'SDE scheme: 1 = milstein (Milstein, strong order 1), 2 = em (Euler-Maruyama, strong order 1/2)'
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..core.options import CHOICES, ESTIMATOR, METHOD, SCHEME, THEOREM3
+
+CONFIG_FILE = "fmu_hinf_config.json"
+"""The configuration a Python-source FMU reads from its resources folder: dimensions, start values, experiment."""
+
+DIMENSIONS: dict[str, Callable] = {
+    "n": lambda s: s.n,
+    "nu": lambda s: s.plant.nu,
+    "nv1": lambda s: s.plant.nv1,
+    "nv2": lambda s: s.plant.nv2,
+    "nv3": lambda s: s.B3.shape[1],
+    "nv": lambda s: s.nv,
+    "n2": lambda s: 2 * s.n,
+    "samples": lambda s: int(s.times.size),
+}
+"""The dimension names a variable's shape may use, and how a scenario fixes them."""
+
+CAUSALITIES = ("parameter", "input", "output")
+TYPES = ("Real", "Integer", "Boolean")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One variable of an FMU (an array variable stands for all its elements).
+
+    Attributes
+    ----------
+    name : str
+    shape : tuple of str
+        Dimension names from :data:`DIMENSIONS`; () for a scalar.
+    type : {"Real", "Integer", "Boolean"}
+    causality : {"parameter", "input", "output"}
+    description : str
+    start : callable
+        ``start(scenario)`` gives the start value (broadcast to the shape).
+    variability : str, optional
+        Default: ``fixed`` for parameters, ``continuous`` for Real outputs and
+        inputs, ``discrete`` otherwise.
+    depends_on : tuple of str
+        The inputs an output depends on directly (direct feedthrough).
+    option : str, optional
+        The :data:`~fmu_hinf.core.options.CHOICES` entry an Integer parameter codes.
+    unit : str, optional
+    summary : bool
+        An output that describes the design (reported by the master).
+    """
+
+    name: str
+    shape: tuple
+    type: str
+    causality: str
+    description: str
+    start: Callable
+    variability: str | None = None
+    depends_on: tuple = ()
+    option: str | None = None
+    unit: str | None = None
+    summary: bool = False
+
+    def __post_init__(self):
+        if self.type not in TYPES or self.causality not in CAUSALITIES:
+            raise ValueError(f"{self.name}: type {self.type!r} or causality {self.causality!r} is not one of "
+                             f"{TYPES} / {CAUSALITIES}")
+        unknown = [dimension for dimension in self.shape if dimension not in DIMENSIONS]
+        if unknown:
+            raise ValueError(f"{self.name}: unknown dimension {unknown[0]!r}")
+
+    @property
+    def fmi_variability(self) -> str:
+        if self.variability:
+            return self.variability
+        if self.causality == "parameter":
+            return "fixed"
+        return "continuous" if self.type == "Real" else "discrete"
+
+    def full_description(self) -> str:
+        """The description, with the meaning of the codes of an option."""
+        return f"{self.description}: {CHOICES[self.option].legend()}" if self.option else self.description
+
+    def dimensions(self, sizes: dict) -> tuple[int, ...]:
+        return tuple(sizes[dimension] for dimension in self.shape)
+
+
+@dataclass(frozen=True)
+class Interface:
+    """One FMU's variables and what describes it.
+
+    Attributes
+    ----------
+    role : str
+        ``plant``, ``reference``, ``exogenous`` or ``controller``.
+    model_identifier : str
+    description : str
+    variables : tuple of Variable
+    resources : callable, optional
+        ``resources(scenario)``: configuration the model reads that is not a
+        variable (the disturbance signals of the ExogenousSource).
+    """
+
+    role: str
+    model_identifier: str
+    description: str
+    variables: tuple
+    resources: Callable | None = field(default=None, compare=False)
+
+    def variable(self, name: str) -> Variable:
+        for variable in self.variables:
+            if variable.name == name:
+                return variable
+        raise KeyError(f"{self.model_identifier} has no variable {name!r}")
+
+    def names(self, causality: str | None = None) -> list[str]:
+        return [v.name for v in self.variables if causality is None or v.causality == causality]
+
+    @property
+    def summary_outputs(self) -> tuple[str, ...]:
+        """The outputs that describe the design."""
+        return tuple(v.name for v in self.variables if v.summary)
+
+    @property
+    def feedthrough(self) -> bool:
+        """True when some output depends directly on an input."""
+        return any(v.depends_on for v in self.variables)
+
+    def start_values(self, scenario) -> dict:
+        """Every variable's start value for a scenario, as arrays of the variable's shape."""
+        sizes = dimensions(scenario)
+        values = {}
+        for variable in self.variables:
+            dtype = {"Real": float, "Integer": int, "Boolean": bool}[variable.type]
+            raw = variable.start(scenario)
+            if raw is None:
+                raise ValueError(f"{variable.name} has no start value")
+            start = np.asarray(raw, dtype=dtype)
+            if variable.type == "Real" and not np.all(np.isfinite(start)):
+                raise ValueError(f"the start value of {variable.name} is not finite")
+            shape = variable.dimensions(sizes)
+            try:
+                values[variable.name] = np.broadcast_to(start, shape).copy()
+            except ValueError:
+                raise ValueError(f"the start value of {variable.name} has shape {start.shape}, the variable "
+                                 f"{shape}") from None
+        return values
+
+
+def dimensions(scenario) -> dict[str, int]:
+    """The sizes of every dimension name for a scenario."""
+    return {name: int(size(scenario)) for name, size in DIMENSIONS.items()}
+
+
+def element_names(name: str, shape: tuple[int, ...]) -> list[tuple[str, tuple]]:
+    """FMI names of an array's elements, 1-based: ``x[1]``, ``A[1,2]``; a scalar keeps its name."""
+    if not shape:
+        return [(name, ())]
+    return [(f"{name}[{','.join(str(i + 1) for i in index)}]", index) for index in np.ndindex(*shape)]
+
+
+def base_name(element: str) -> str:
+    """``A[1,2]`` → ``A``."""
+    return element.split("[", 1)[0]
+
+
+def _zero(_scenario):
+    return 0.0
+
+
+def _plant_matrix(name: str, description: str) -> Variable:
+    return Variable(name, ("n", {"A": "n", "B": "nu", "B1": "nv1", "A1": "n", "B2": "nv2"}[name]), "Real",
+                    "parameter", description, lambda s: getattr(s.plant, name))
+
+
+def _plant_model() -> tuple:
+    """The plant matrices, which the plant FMU simulates and the controller designs with."""
+    return (_plant_matrix("A", "drift matrix A of the plant"),
+            _plant_matrix("B", "control input matrix B"),
+            _plant_matrix("B1", "drift disturbance matrix B1"),
+            _plant_matrix("A1", "state diffusion matrix A1 (multiplies x dW)"),
+            _plant_matrix("B2", "diffusion disturbance matrix B2 (multiplies v2 dW)"))
+
+
+def _observation_times(description: str) -> Variable:
+    return Variable("t_obs", ("samples",), "Real", "parameter", description, lambda s: s.times, unit="s")
+
+
+PLANT = Interface("plant", "StochasticPlant", "Linear Ito plant dx = (Ax + Bu + B1 v1)dt + (A1 x + B2 v2)dW", (
+    *_plant_model(),
+    Variable("x0", ("n",), "Real", "parameter", "initial state x(t0)", lambda s: s.plant.x0),
+    Variable("scheme", (), "Integer", "parameter", "SDE scheme", lambda s: SCHEME.code(s.scheme), option="scheme"),
+    Variable("u", ("nu",), "Real", "input", "control u, held over the coming step", _zero),
+    Variable("v1", ("nv1",), "Real", "input", "drift disturbance v1, held over the coming step", _zero),
+    Variable("v2", ("nv2",), "Real", "input", "diffusion disturbance v2, held over the coming step", _zero),
+    Variable("dW", (), "Real", "input", "Brownian increment W(t+h) - W(t) over the coming step, N(0, h)", _zero),
+    Variable("x", ("n",), "Real", "output", "plant state x", lambda s: s.plant.x0),
+))
+
+REFERENCE = Interface("reference", "ReferenceTrajectory",
+                      "Reference dxr/dt = Ar xr + B3 v3 with optional replay of the observed samples", (
+    Variable("Ar", ("n", "n"), "Real", "parameter", "true reference matrix Ar (unknown to the controller)",
+             lambda s: s.Ar_true),
+    Variable("B3", ("n", "nv3"), "Real", "parameter", "reference disturbance matrix B3", lambda s: s.B3),
+    Variable("xr0", ("n",), "Real", "parameter", "initial reference state xr(t0)", lambda s: s.xr0),
+    Variable("replay", (), "Boolean", "parameter", "replay the observed samples up to tN (linear between sample "
+                                                   "times), then follow Ar", lambda s: s.replay),
+    _observation_times("observation times t0 ... tN (replay only)"),
+    Variable("Xr_obs", ("n", "samples"), "Real", "parameter", "observed reference samples, one column per "
+                                                             "observation time (replay only)", lambda s: s.Xr),
+    Variable("v3", ("nv3",), "Real", "input", "reference disturbance v3, held over the coming step", _zero),
+    Variable("xr", ("n",), "Real", "output", "reference state xr", lambda s: s.xr0),
+))
+
+
+def _signal_specs(scenario) -> dict:
+    from ..core.signals import signal_to_spec
+    return {"disturbances": {name: signal_to_spec(signal) for name, signal in scenario.disturbances.items()}}
+
+
+SOURCE = Interface("exogenous", "ExogenousSource", "Brownian increments and disturbances from the fmu-hinf generator", (
+    Variable("seed", (), "Integer", "parameter", "seed of the run's SeedSequence", lambda s: s.seed),
+    Variable("path", (), "Integer", "parameter", "path index: which Brownian stream of the seed", lambda s: 0),
+    Variable("antithetic", (), "Boolean", "parameter", "odd paths use the negated increments of the even path "
+                                                       "before them", lambda s: False),
+    Variable("h", (), "Real", "parameter", "nominal communication step; the last step before an event is "
+                                           "shortened to land on it", lambda s: s.h, unit="s"),
+    _observation_times("observation times t0 ... tN (events of the grid)"),
+    Variable("T1", (), "Real", "parameter", "switch to stage 3 (an event of the grid)", lambda s: s.T1, unit="s"),
+    Variable("Tf", (), "Real", "parameter", "final time (an event of the grid)", lambda s: s.Tf, unit="s"),
+    Variable("dW", (), "Real", "output", "Brownian increment over the step that starts now, N(0, step)", _zero),
+    Variable("v1", ("nv1",), "Real", "output", "drift disturbance v1 (zero for the worst case: the controller's "
+                                               "v_worst)", _zero),
+    Variable("v2", ("nv2",), "Real", "output", "diffusion disturbance v2", _zero),
+    Variable("v3", ("nv3",), "Real", "output", "reference disturbance v3", _zero),
+), resources=_signal_specs)
+
+_FEEDTHROUGH = ("x", "xr")
+
+CONTROLLER = Interface("controller", "HybridHinfController",
+                       "Hybrid partially data-driven H-infinity tracking controller (Theorems 1-3)", (
+    *_plant_model(),
+    Variable("B3", ("n", "nv3"), "Real", "parameter", "reference disturbance matrix B3", lambda s: s.B3),
+    Variable("Q", ("n", "n"), "Real", "parameter", "tracking-error weight Q >= 0", lambda s: s.Q),
+    Variable("R", ("nu", "nu"), "Real", "parameter", "control weight R > 0", lambda s: s.R),
+    Variable("rho", (), "Real", "parameter", "attenuation level rho > 0", lambda s: s.rho),
+    Variable("T1", (), "Real", "parameter", "switch from state feedback (stage 2) to error feedback (stage 3); "
+                                            "tunable, so a master can fork a run at T1", lambda s: s.T1,
+             variability="tunable", unit="s"),
+    _observation_times("observation times t0 ... tN; the last is tN"),
+    Variable("method", (), "Integer", "parameter", "synthesis route", lambda s: METHOD.code(s.design.method),
+             option="method"),
+    Variable("estimator", (), "Integer", "parameter", "Theorem 1 estimator",
+             lambda s: ESTIMATOR.code(s.design.estimator), option="estimator"),
+    Variable("theorem3", (), "Integer", "parameter", "Theorem 3 design", lambda s: THEOREM3.code(s.design.theorem3),
+             option="theorem3"),
+    Variable("discount", (), "Real", "parameter", "discount alpha >= 0 (for a non-Hurwitz Ar_hat)",
+             lambda s: s.design.discount),
+    Variable("margin", (), "Real", "parameter", "design margin: H(P) = -margin * norm(Q) * I",
+             lambda s: s.design.margin),
+    Variable("use_given_gains", (), "Boolean", "parameter", "skip the synthesis at tN and use K2_given, K3_given "
+                                                            "(hosts without a solver)", lambda s: False),
+    Variable("K2_given", ("nu", "n2"), "Real", "parameter", "precomputed stage-2 gain (use_given_gains)", _zero),
+    Variable("K3_given", ("nu", "n"), "Real", "parameter", "precomputed stage-3 gain (use_given_gains)", _zero),
+    Variable("P2_given", ("n2", "n2"), "Real", "parameter", "precomputed P2 for v_worst (use_given_gains; zero: "
+                                                            "no v_worst)", _zero),
+    Variable("P3_given", ("n2", "n2"), "Real", "parameter", "precomputed P3 for v_worst (use_given_gains)", _zero),
+    Variable("x", ("n",), "Real", "input", "measured plant state x", lambda s: s.plant.x0),
+    Variable("xr", ("n",), "Real", "input", "measured reference state xr", lambda s: s.xr0),
+    Variable("u", ("nu",), "Real", "output", "control u for the coming step", _zero, depends_on=_FEEDTHROUGH),
+    Variable("v_worst", ("nv",), "Real", "output", "worst-case disturbance v* = [v1; v2; v3] for the coming step "
+                                                   "(zero in stage 1)", _zero, depends_on=_FEEDTHROUGH),
+    Variable("stage", (), "Integer", "output", "stage: 1 = observe (u = 0), 2 = state feedback, 3 = error feedback",
+             lambda s: 1),
+    Variable("samples_recorded", (), "Integer", "output", "reference samples recorded so far", lambda s: 0),
+    Variable("Ar_hat", ("n", "n"), "Real", "output", "Theorem 1 estimate of Ar (zero before tN)", _zero,
+             summary=True),
+    Variable("K2", ("nu", "n2"), "Real", "output", "stage-2 gain: u = K2 [x; xr] (zero before tN)", _zero,
+             summary=True),
+    Variable("K3", ("nu", "n"), "Real", "output", "stage-3 gain: u = K3 (x - xr) (zero before tN)", _zero,
+             summary=True),
+    Variable("cert2_max_eig", (), "Real", "output", "largest eigenvalue of H1(P2) (must be <= 0)", _zero,
+             summary=True),
+    Variable("cert3_max_eig", (), "Real", "output", "largest eigenvalue of H2(P3) (must be <= 0)", _zero,
+             summary=True),
+    Variable("cert2_min_eig_M", (), "Real", "output", "smallest eigenvalue of rho^2 I - B2'P2B2 (must be > 0)", _zero,
+             summary=True),
+    Variable("cert3_min_eig_M", (), "Real", "output", "smallest eigenvalue of rho^2 I - B2'P3B2 (must be > 0)", _zero,
+             summary=True),
+    Variable("rho_K3", (), "Real", "output", "smallest rho the stage-3 gain attains", _zero, summary=True),
+))
+
+INTERFACES = {interface.role: interface for interface in (PLANT, REFERENCE, SOURCE, CONTROLLER)}
+"""The four FMUs by role."""
+
+
+@dataclass(frozen=True)
+class BuiltFmus:
+    """A set of the four FMUs of one scenario, by role (``plant``, ``reference``, ``exogenous``, ``controller``).
+
+    Attributes
+    ----------
+    scenario : str
+        The scenario's name.
+    folder : Path
+    paths : dict
+        Role → path of the ``.fmu``.
+    shim : bool
+        Whether the Python-source FMUs carry the status shim.
+    """
+
+    scenario: str
+    folder: Path
+    paths: dict
+    shim: bool = True
+
+    def __getitem__(self, role: str) -> Path:
+        return self.paths[role]

@@ -1,0 +1,1 @@
+"""Interoperability: the SSP export, the conformance checks other tools make, and the regression suite."""

@@ -1,0 +1,137 @@
+"""SSP 1.0 export: the scenario's four FMUs as one system other masters can run.
+
+``SystemStructure.ssd`` holds the components with typed connectors, every
+connection, the parameter values (inline per component, and as the parameter
+sets ``resources/<scenario>.<component>.ssv`` each component references) and
+the ``DefaultExperiment``; the FMUs travel under ``resources/``. Each
+component has its own parameter file with plain variable names: libcosim
+ignores a binding's ``prefix``, so one shared, prefixed file would not do. The Brownian
+increments and disturbances come from the ExogenousSource component (or, for
+the worst case, from the controller's ``v_worst``), so a master needs nothing
+but the file.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+from fmpy import read_model_description
+
+from ..core.errors import InputError
+from ..core.grid import TIME_TOLERANCE
+from ..core.scenario import Scenario
+from ..cosim.wiring import element_links
+from ..fmu.interface import BuiltFmus
+
+SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+for prefix, uri in (("ssd", SSD), ("ssc", SSC), ("ssv", SSV)):
+    ET.register_namespace(prefix, uri)
+
+COMPONENTS = {"plant": "plant", "reference": "reference", "exogenous": "source", "controller": "controller"}
+"""Role of each FMU → its component name in the SSP."""
+
+
+def _q(namespace: str, tag: str) -> str:
+    return f"{{{namespace}}}{tag}"
+
+
+def connections(scenario: Scenario) -> list[tuple[str, str, str, str]]:
+    """(start element, start connector, end element, end connector) of every connection (the wiring table)."""
+    return [(COMPONENTS[start_role], start, COMPONENTS[end_role], end)
+            for start_role, start, end_role, end in element_links(scenario)]
+
+
+def _parameter(parent, name: str, kind: str, value: str) -> None:
+    parameter = ET.SubElement(parent, _q(SSV, "Parameter"), name=name)
+    ET.SubElement(parameter, _q(SSV, kind), value=value)
+
+
+def _start_text(variable) -> str:
+    if variable.type == "Boolean":
+        return "true" if str(variable.start).lower() in ("true", "1") else "false"
+    if variable.type == "Integer":
+        return str(int(float(variable.start)))
+    return repr(float(variable.start))
+
+
+def export_ssp(scenario: Scenario, path, fmus: BuiltFmus) -> Path:
+    """Write the scenario as an SSP 1.0 package.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    path : path of the .ssp to write
+    fmus : BuiltFmus
+        The FMUs to package.
+
+    Returns
+    -------
+    Path
+
+    Examples
+    --------
+    >>> import tempfile, zipfile
+    >>> from pathlib import Path
+    >>> from fmu_hinf import build_fmus, load_scenario
+    >>> scenario = load_scenario("example1")
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     ssp = export_ssp(scenario, Path(folder) / "example1.ssp", build_fmus(scenario, folder))
+    ...     "SystemStructure.ssd" in zipfile.ZipFile(ssp).namelist()
+    True
+    """
+    path = Path(path)
+    root = ET.Element(_q(SSD, "SystemStructureDescription"), version="1.0", name=scenario.name)
+    system = ET.SubElement(root, _q(SSD, "System"), name=scenario.name,
+                           description=scenario.title or scenario.name)
+    elements = ET.SubElement(system, _q(SSD, "Elements"))
+    parameter_files = {}
+    for role, component_name in COMPONENTS.items():
+        fmu = fmus[role]
+        description = read_model_description(str(fmu))
+        component = ET.SubElement(elements, _q(SSD, "Component"), name=component_name,
+                                  type="application/x-fmu-sharedlibrary", source=f"resources/{fmu.name}")
+        connectors = ET.SubElement(component, _q(SSD, "Connectors"))
+        for variable in description.modelVariables:
+            if variable.causality in ("input", "output", "parameter"):
+                connector = ET.SubElement(connectors, _q(SSD, "Connector"), name=variable.name,
+                                          kind=variable.causality)
+                ET.SubElement(connector, _q(SSC, variable.type))
+        values = ET.Element(_q(SSV, "ParameterSet"), version="1.0", name=scenario.name)
+        listed = ET.SubElement(values, _q(SSV, "Parameters"))
+        for variable in description.modelVariables:
+            if variable.causality == "parameter":
+                _parameter(listed, variable.name, variable.type, _start_text(variable))
+        bindings = ET.SubElement(component, _q(SSD, "ParameterBindings"))
+        inline = ET.SubElement(ET.SubElement(bindings, _q(SSD, "ParameterBinding")), _q(SSD, "ParameterValues"))
+        inline.append(values)
+        source = f"resources/{scenario.name}.{component_name}.ssv"
+        ET.SubElement(bindings, _q(SSD, "ParameterBinding"), source=source)
+        parameter_files[source] = values
+    wiring = ET.SubElement(system, _q(SSD, "Connections"))
+    for start_element, start_connector, end_element, end_connector in connections(scenario):
+        ET.SubElement(wiring, _q(SSD, "Connection"), startElement=start_element, startConnector=start_connector,
+                      endElement=end_element, endConnector=end_connector)
+    ET.SubElement(root, _q(SSD, "DefaultExperiment"), startTime=repr(scenario.t0), stopTime=repr(scenario.Tf))
+    ET.indent(root)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("SystemStructure.ssd", ET.tostring(root, encoding="unicode", xml_declaration=True))
+        for source, values in parameter_files.items():
+            ET.indent(values)
+            archive.writestr(source, ET.tostring(values, encoding="unicode", xml_declaration=True))
+        for role in COMPONENTS:
+            archive.write(fmus[role], f"resources/{fmus[role].name}")
+    return path
+
+
+def uniform_step(scenario: Scenario) -> float:
+    """The scenario's step when its grid is uniform (what fixed-step masters need), else an error."""
+    steps = np.diff(scenario.grid())
+    if np.abs(steps - scenario.h).max() > TIME_TOLERANCE * scenario.h:
+        raise InputError("stages.h", f"h = {scenario.h:g} does not divide the sample times, T1 and Tf, so the grid "
+                                     "is not uniform; fixed-step masters (ecos, libcosim) need a uniform grid")
+    return scenario.h

@@ -1,0 +1,142 @@
+"""Generalized Lyapunov equations ``A'X + XA + N'XN + Q = 0`` and mean-square stability."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse.linalg
+from scipy.linalg.lapack import dtrsyl
+
+from ..core.errors import NumericalError
+
+KRONECKER_LIMIT = 12
+"""Largest size solved by one dense Kronecker solve; larger sizes iterate on Bartels–Stewart."""
+
+MAX_SWEEPS = 40
+"""Fixed-point sweeps allowed; GMRES takes over as soon as the measured contraction needs more."""
+
+
+class LyapunovFailure(NumericalError):
+    """The operator ``X ↦ A'X + XA + N'XN`` is not stable (no mean-square stability)."""
+
+
+def _solve_kronecker(A: np.ndarray, N: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    size = A.shape[0]
+    identity = np.eye(size)
+    operator = np.kron(A.T, identity) + np.kron(identity, A.T) + np.kron(N.T, N.T)
+    try:
+        solution = np.linalg.solve(operator, -Q.reshape(-1))
+    except np.linalg.LinAlgError:
+        raise LyapunovFailure("the generalized Lyapunov operator is singular") from None
+    return solution.reshape(size, size)
+
+
+def _solve_schur(A: np.ndarray, N: np.ndarray, Q: np.ndarray, tol: float, max_iterations: int) -> np.ndarray:
+    # Sweeps X ← lyap(A, Q + N'XN) on one real Schur form of A; they contract exactly when
+    # (A, N) is mean-square stable (A Hurwitz). Near the stability boundary the contraction is
+    # slow, and GMRES on the same preconditioned operator takes over once the measured
+    # contraction rate says the sweeps would need more than MAX_SWEEPS.
+    T, U = scipy.linalg.schur(A, output="real")
+    # LAPACK standardises 2x2 Schur blocks to equal diagonals, so diag(T) holds every real part
+    if np.diag(T).max() >= 0:
+        raise LyapunovFailure("A is not Hurwitz")
+    Qs, Ns = U.T @ Q @ U, U.T @ N @ U
+    size = A.shape[0]
+
+    def inverse_lyapunov(C: np.ndarray) -> np.ndarray:  # Y with T'Y + YT = C
+        Y, scale, info = dtrsyl(T, T, C, trana="T", tranb="N", isgn=1)
+        if info < 0:
+            raise LyapunovFailure(f"LAPACK dtrsyl failed (info={info})")
+        return Y / scale
+
+    X = inverse_lyapunov(-Qs)
+    previous = None
+    for _ in range(MAX_SWEEPS):
+        Y = inverse_lyapunov(-(Qs + Ns.T @ X @ Ns))
+        step = float(np.abs(Y - X).max())
+        X = Y
+        goal = tol * max(1.0, float(np.abs(X).max()))
+        if step <= goal:
+            return U @ X @ U.T
+        if not np.isfinite(step):
+            break
+        if previous is not None:
+            ratio = step / previous
+            if ratio >= 1 or np.log(goal / step) / np.log(ratio) > MAX_SWEEPS:
+                break
+        previous = step
+    # (I + G) X = −L⁻¹(Q) with G(X) = L⁻¹(N'XN)
+    operator = scipy.sparse.linalg.LinearOperator(
+        (size * size, size * size), dtype=float,
+        matvec=lambda v: v + inverse_lyapunov(Ns.T @ v.reshape(size, size) @ Ns).ravel())
+    rhs = inverse_lyapunov(-Qs).ravel()
+    solution, info = scipy.sparse.linalg.gmres(operator, rhs, x0=X.ravel(), rtol=tol, atol=0.0,
+                                               restart=min(size * size, 60), maxiter=max_iterations)
+    if info != 0:
+        raise LyapunovFailure(f"GMRES did not converge (info={info}): the operator is (nearly) singular")
+    return U @ solution.reshape(size, size) @ U.T
+
+
+def solve_generalized_lyapunov(A, N, Q, *, method: str = "auto", tol: float = 1e-13,
+                               max_iterations: int = 200) -> np.ndarray:
+    """Solve ``A'X + XA + N'XN + Q = 0`` for symmetric X.
+
+    Parameters
+    ----------
+    A, N : (m, m) ndarray
+        Drift and diffusion matrices of ``dz = A z dt + N z dW``.
+    Q : (m, m) ndarray
+        Symmetric right-hand side.
+    method : {"auto", "kronecker", "schur"}
+        ``"kronecker"`` solves the m²-dimensional linear system directly;
+        ``"schur"`` iterates ``X ← lyap(A, Q + N'XN)`` on one real Schur form
+        of A (Bartels–Stewart, O(m³) per sweep), switching to GMRES on the
+        same preconditioned operator when the sweeps contract slowly.
+        ``"auto"`` picks Kronecker up to m = :data:`KRONECKER_LIMIT`.
+
+    Returns
+    -------
+    X : (m, m) ndarray
+
+    Raises
+    ------
+    LyapunovFailure
+        If the equation has no solution the method can find (the Schur
+        route needs A Hurwitz, a necessary condition for mean-square stability).
+
+    Notes
+    -----
+    The sweep contracts at the rate of the spectral radius of ``L_A⁻¹ Π``
+    (``L_A(X) = A'X + XA``, ``Π(X) = N'XN``), which is < 1 exactly when the
+    pair is mean-square stable; for the small diffusion terms of the paper's
+    examples it is about 10⁻², so GMRES is needed only near the boundary.
+    """
+    A, N, Q = (np.asarray(M, dtype=float) for M in (A, N, Q))
+    if method == "auto":
+        method = "kronecker" if A.shape[0] <= KRONECKER_LIMIT else "schur"
+    if method == "kronecker":
+        X = _solve_kronecker(A, N, Q)
+    elif method == "schur":
+        X = _solve_schur(A, N, Q, tol, max_iterations)
+    else:
+        raise ValueError(f"unknown method {method!r}; choose auto, kronecker or schur")
+    if not np.all(np.isfinite(X)):
+        raise LyapunovFailure("the solution is not finite")
+    return (X + X.T) / 2
+
+
+def mean_square_stable(A, N) -> bool:
+    """True when ``dz = A z dt + N z dW`` is mean-square (exponentially) stable.
+
+    Notes
+    -----
+    The pair is mean-square stable iff the solution X of
+    ``A'X + XA + N'XN = −I`` exists and is positive definite: then ``z'Xz``
+    is a strict stochastic Lyapunov function, and conversely.
+    """
+    A = np.asarray(A, dtype=float)
+    try:
+        X = solve_generalized_lyapunov(A, N, np.eye(A.shape[0]))
+    except LyapunovFailure:
+        return False
+    return bool(np.linalg.eigvalsh(X).min() > 0)

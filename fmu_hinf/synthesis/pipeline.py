@@ -1,0 +1,183 @@
+"""The design pipeline: samples → Âr → augmented system → K2 (Theorem 2) and K3 (Theorem 3).
+
+The hybrid controller calls :func:`design_from_samples` at tN; users call
+:func:`design_scenario`. Both return a :class:`Design` whose certificates
+have been checked.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.errors import InputError
+from ..core.estimation import Estimate, estimate
+from ..core.options import DesignOptions
+from ..core.scenario import Scenario
+from ..core.systems import AugmentedSystem, Plant
+from ..core.threads import single_threaded
+from .error_feedback import Theorem3Design, synthesize_theorem3
+from .state_feedback import Theorem2Design, min_rho_theorem2, synthesize_theorem2
+
+
+@dataclass(frozen=True)
+class Design:
+    """A complete hybrid-controller design.
+
+    Attributes
+    ----------
+    estimate : Estimate
+    system : AugmentedSystem
+    stage2 : Theorem2Design
+    stage3 : Theorem3Design
+    rho_min : float or None
+        Smallest feasible ρ for Theorem 2 (``None`` when not asked for).
+    options : DesignOptions
+    seconds : dict
+        Wall time of each part.
+    """
+
+    estimate: Estimate
+    system: AugmentedSystem
+    stage2: Theorem2Design
+    stage3: Theorem3Design
+    rho_min: float | None
+    options: DesignOptions
+    seconds: dict
+
+    @property
+    def rho(self) -> float:
+        return self.stage2.rho
+
+    @property
+    def K2(self) -> np.ndarray:
+        return self.stage2.K2
+
+    @property
+    def K3(self) -> np.ndarray:
+        return self.stage3.K3
+
+    @property
+    def P2(self) -> np.ndarray:
+        return self.stage2.P2
+
+    @property
+    def P3(self) -> np.ndarray:
+        return self.stage3.P3
+
+    def worst_case_gain(self, stage: int) -> np.ndarray:
+        """``L`` with ``v* = L x̃`` for stage 2 (from P2) or stage 3 (from P3)."""
+        return self.system.worst_case_gain(self.P2 if stage == 2 else self.P3, self.rho)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary; matrices as lists of rows."""
+        rows = lambda matrix: np.asarray(matrix).tolist()  # noqa: E731
+        cert = lambda certificate: {  # noqa: E731
+            "max_eig_H": certificate.max_eig_H, "min_eig_P": certificate.min_eig_P,
+            "min_eig_M": certificate.min_eig_M, "tolerance": certificate.tolerance, "passed": certificate.passed}
+        est = self.estimate
+        return {
+            "Ar_hat": rows(est.Ar_hat), "estimator": est.method,
+            "inv_XrXrT_N": rows(est.inv_XrXrT_N), "inv_XrXrT_N1": rows(est.inv_XrXrT_N1),
+            "rank": est.rank, "condition_number": est.condition_number, "residual_norm": est.residual_norm,
+            "rho": self.rho, "rho_min": self.rho_min, "method": self.options.method,
+            "P2": rows(self.P2), "K2": rows(self.K2), "P3": rows(self.P3), "K3": rows(self.K3),
+            "cert2_max_eig": self.stage2.certificate.max_eig_H, "cert3_max_eig": self.stage3.certificate.max_eig_H,
+            "certificate2": cert(self.stage2.certificate), "certificate3": cert(self.stage3.certificate),
+            "theorem3": {"objective": self.stage3.objective, "rho_K3": self.stage3.rho_K3,
+                         "rho_open_loop": self.stage3.rho_open_loop, "evaluations": self.stage3.evaluations,
+                         "note": self.stage3.note},
+            "discount": self.system.discount, "margin": self.options.margin, "seconds": self.seconds,
+        }
+
+
+@single_threaded
+def design_from_samples(plant: Plant, B3, Q, R, rho: float, times, samples, options: DesignOptions | None = None,
+                        *, with_rho_min: bool = True) -> Design:
+    """Estimate Âr from samples and design both gains (what the controller does at tN).
+
+    Parameters
+    ----------
+    plant : Plant
+    B3, Q, R : array_like
+    rho : float
+    times, samples : array_like
+        Observation times t0 … tN and the recorded xr (n × (N+1)).
+    options : DesignOptions
+        Estimator, synthesis route, Theorem 3 objective, discount, margin.
+    with_rho_min : bool
+        Also compute the smallest feasible ρ of Theorem 2 (a bisection).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    InputError
+        For bad data, an infeasible ρ or a non-Hurwitz Âr, naming the field.
+    """
+    options = options or DesignOptions()
+    clock = {}
+    started = time.perf_counter()
+    est = estimate(times, samples, options.estimator)
+    system = AugmentedSystem(plant, est.Ar_hat, B3, Q, R, discount=options.discount)
+    clock["estimation"] = time.perf_counter() - started
+    started = time.perf_counter()
+    stage2 = synthesize_theorem2(system, rho, method=options.method, margin=options.margin)
+    clock["theorem2"] = time.perf_counter() - started
+    rho_min = None
+    if with_rho_min:
+        started = time.perf_counter()
+        rho_min = min_rho_theorem2(system, method=options.method, margin=options.margin, rho_start=rho)
+        clock["rho_min"] = time.perf_counter() - started
+    started = time.perf_counter()
+    stage3 = synthesize_theorem3(system, rho, objective=options.theorem3, method=options.method, K2=stage2.K2,
+                                 margin=options.margin)
+    clock["theorem3"] = time.perf_counter() - started
+    return Design(est, system, stage2, stage3, rho_min, options, clock)
+
+
+def design_scenario(scenario: Scenario, *, rho: float | None = None, **option_changes) -> Design:
+    """Design the hybrid controller for a scenario from its observed samples.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    rho : float, optional
+        Attenuation level (default: the scenario's).
+    **option_changes
+        Override the scenario's design options (``method``, ``estimator``,
+        ``theorem3``, ``discount``, ``margin``); ``None`` keeps the scenario's.
+
+    Returns
+    -------
+    Design
+        Both gains, each with a certificate that passed.
+
+    Raises
+    ------
+    InputError
+        For an infeasible ρ (the message gives the smallest feasible one), a
+        non-Hurwitz Âr, or an unknown option.
+
+    Examples
+    --------
+    >>> from fmu_hinf import load_scenario
+    >>> design = design_scenario(load_scenario("example1"))
+    >>> round(float(design.estimate.Ar_hat[0, 0]), 4), design.stage2.certificate.passed
+    (-1.5182, True)
+    >>> round(design.rho_min, 6)
+    0.740278
+    """
+    if not isinstance(scenario, Scenario):
+        raise InputError("scenario", f"expected a Scenario (see fmu_hinf.load_scenario), got {type(scenario).__name__}")
+    changes = {key: value for key, value in option_changes.items() if value is not None}
+    unknown = sorted(set(changes) - set(DesignOptions.__dataclass_fields__))
+    if unknown:
+        raise InputError(f"design.{unknown[0]}", f"is not a design option ({', '.join(DesignOptions.__dataclass_fields__)})")
+    options = DesignOptions(**{**scenario.design.__dict__, **changes})
+    return design_from_samples(scenario.plant, scenario.B3, scenario.Q, scenario.R,
+                               scenario.rho if rho is None else rho, scenario.times, scenario.Xr, options)

@@ -1,0 +1,1 @@
+"""The ExogenousSource FMU: its Python-source slave (``slave.py``)."""

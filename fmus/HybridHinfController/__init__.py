@@ -1,0 +1,1 @@
+"""The HybridHinfController FMU: its Python-source slave (``slave.py``)."""

@@ -1,0 +1,1 @@
+"""The ReferenceTrajectory FMU: its Python-source slave (``slave.py``)."""

@@ -1,0 +1,1 @@
+"""The StochasticPlant FMU: its Python-source slave (``slave.py``)."""

@@ -1,0 +1,104 @@
+"""The build: an FMU carries exactly the import closure of its slave, and only that decides whether it is current."""
+
+import shutil
+import stat
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmu_hinf.core.errors import BuildError
+from fmu_hinf.fmu import build
+from fmu_hinf.fmu.bundle import PACKAGE_ROOT, closure_files, digest, import_closure
+from fmu_hinf.fmu.interface import INTERFACES, Interface, Variable
+
+
+def bundled_modules(fmu: Path) -> set[str]:
+    """The fmu_hinf modules inside a built FMU, with the bundle's package name put back."""
+    with zipfile.ZipFile(fmu) as archive:
+        names = [name for name in archive.namelist() if name.startswith("resources/fmuhinf_") and name.endswith(".py")]
+    modules = set()
+    for name in names:
+        parts = name.split("/")[2:]  # resources/<bundle>/...
+        module = ".".join(["fmu_hinf", *parts])[:-3]
+        modules.add(module[:-len(".__init__")] if module.endswith(".__init__") else module)
+    return modules
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("role", tuple(INTERFACES))
+def test_the_modules_inside_a_built_fmu_are_the_import_closure_of_its_slave(built, role):
+    expected = import_closure([build.slave_source(role)])
+    assert bundled_modules(built["example1"][role]) == expected
+    assert "fmu_hinf.app.cli" not in expected and "fmu_hinf.cosim.master" not in expected
+    assert {"fmu_hinf", "fmu_hinf.fmu", "fmu_hinf.fmu.slave", "fmu_hinf.core"} <= expected  # the base, each __init__
+
+
+def test_the_controllers_closure_holds_the_synthesis_but_no_host_side_code():
+    modules = import_closure([build.slave_source("controller")])
+    assert {"fmu_hinf.synthesis.pipeline", "fmu_hinf.synthesis.lmi", "fmu_hinf.dynamics.controller"} <= modules
+    assert not any(module.startswith(("fmu_hinf.analysis", "fmu_hinf.cosim", "fmu_hinf.interop", "fmu_hinf.app"))
+                   for module in modules)
+
+
+def copy_of_the_package(tmp_path) -> Path:
+    root = tmp_path / "fmu_hinf"
+    shutil.copytree(PACKAGE_ROOT, root, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    return root
+
+
+def closure_digest(role: str, root: Path) -> str:
+    return digest(closure_files([build.slave_source(role)], root), root)
+
+
+def test_editing_the_cli_leaves_the_digest_of_every_slave_unchanged_and_editing_the_sde_step_changes_it(tmp_path):
+    root = copy_of_the_package(tmp_path)
+    before = {role: closure_digest(role, root) for role in INTERFACES}
+    with open(root / "app" / "cli.py", "a") as handle:
+        handle.write("\n# an edit that no FMU carries\n")
+    assert {role: closure_digest(role, root) for role in INTERFACES} == before
+    with open(root / "dynamics" / "sde.py", "a") as handle:
+        handle.write("\n# an edit the plant and reference FMUs carry\n")
+    after = {role: closure_digest(role, root) for role in INTERFACES}
+    assert after["plant"] != before["plant"] and after["reference"] != before["reference"]
+    assert after["exogenous"] == before["exogenous"] and after["controller"] == before["controller"]
+
+
+def test_a_variable_whose_start_value_is_missing_is_a_build_error(scenarios, monkeypatch):
+    broken = Interface("plant", "StochasticPlant", "a plant", INTERFACES["plant"].variables + (
+        Variable("gain", ("nu",), "Real", "parameter", "an extra gain", lambda s: None),))
+    monkeypatch.setitem(build.INTERFACES, "plant", broken)
+    with pytest.raises(BuildError, match="StochasticPlant: a start value is missing"):
+        build.slave_configs(scenarios["example1"])
+
+
+def test_every_start_value_of_the_configuration_comes_from_the_interface(scenarios):
+    configs = build.slave_configs(scenarios["example2"])
+    for role, interface in INTERFACES.items():
+        assert set(configs[role]["start"]) == set(interface.names())
+    assert np.array_equal(configs["plant"]["start"]["A"], scenarios["example2"].plant.A)
+    assert configs["controller"]["start"]["theorem3"] == 2  # "effort" is the second value of the option
+
+
+@pytest.mark.slow
+def test_files_inside_the_fmus_are_readable_by_every_user(built):
+    with zipfile.ZipFile(built["example1"]["controller"]) as archive:
+        modes = {info.filename: stat.S_IMODE(info.external_attr >> 16) for info in archive.infolist()
+                 if not info.filename.endswith("/")}
+    assert modes and all(mode & 0o444 == 0o444 for mode in modes.values()), modes
+
+
+@pytest.mark.slow
+def test_a_current_build_is_reused_and_a_damaged_file_is_rebuilt(scenarios, tmp_path):
+    scenario = scenarios["example1"]
+    first = build.build_fmus(scenario, tmp_path)
+    assert build.current_fmus(scenario, tmp_path) is not None
+    mtime = first["plant"].stat().st_mtime_ns
+    assert build.ensure_fmus(scenario, tmp_path)["plant"].stat().st_mtime_ns == mtime
+    first["plant"].write_bytes(first["plant"].read_bytes()[:1000])  # truncated, as by an interrupted copy
+    assert build.current_fmus(scenario, tmp_path) is None
+    again = build.ensure_fmus(scenario, tmp_path)
+    assert zipfile.ZipFile(again["plant"]).testzip() is None
+    other = scenario.replace(plant=type(scenario.plant)(**{**scenario.plant.__dict__, "x0": np.array([2.0])}))
+    assert build.current_fmus(other, tmp_path) is None  # another start value: not current
