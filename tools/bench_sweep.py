@@ -72,10 +72,11 @@ def main() -> None:
     args = parser.parse_args()
     grid = {"rho": [float(value) for value in args.rho.split(",")]}
     folder = tempfile.mkdtemp(prefix="fmu_hinf_bench_sweep_")
-    build_fmu_sets(load_scenario(args.scenario), expand(grid, 1), folder)  # built before any timing
-    serial = timed_sweep(args.scenario, grid, args.seeds, "serial", folder)
-    one = on_cluster(1, args.scenario, grid, args.seeds, folder, args.repeat)
-    two = on_cluster(2, args.scenario, grid, args.seeds, folder, args.repeat)
+    scenario = load_scenario(args.scenario)
+    build_fmu_sets(scenario, expand(grid, 1), folder)  # built before any timing
+    serial = timed_sweep(scenario, grid, args.seeds, "serial", folder)
+    one = on_cluster(1, scenario, grid, args.seeds, folder, args.repeat)
+    two = on_cluster(2, scenario, grid, args.seeds, folder, args.repeat)
     report = {
         "scenario": args.scenario, "tasks": serial["tasks"], "mean_task_time": serial["task_time"] / serial["tasks"],
         "serial_in_process": serial["elapsed"], "one_worker": one, "two_workers": two,

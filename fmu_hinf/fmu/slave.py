@@ -23,6 +23,7 @@ import json
 import math
 import traceback
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -34,6 +35,9 @@ from ..core.options import CHOICES
 from .interface import CONFIG_FILE, Interface, Variable, base_name, element_names
 
 __all__ = ["Fmi2Status", "GuardedSlave", "Rejected"]
+
+UNIT_BASES = {"s": {"s": "1"}}
+"""The SI base-unit exponents of every unit a variable table uses."""
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 
@@ -228,10 +232,22 @@ class GuardedSlave(Fmi2Slave):
         names = [variable.name for variable in self.vars.values()]
         # pythonfmu writes starts with 16 significant digits, which does not round-trip a double
         # (0.15000000000000002 became "0.15"); masters that apply the start values must get ours exactly
+        units = set()
         for element, variable in zip(root.findall("ModelVariables/ScalarVariable"), self.vars.values()):
             real = element.find("Real")
             if real is not None and real.get("start") is not None:
                 real.set("start", repr(float(variable.getter())))
+            unit = self._table[base_name(variable.name)].unit
+            if real is not None and unit:
+                real.set("unit", unit)
+                units.add(unit)
+        if units:  # FMI 2.0 orders UnitDefinitions right after the CoSimulation element
+            definitions = ElementTree.Element("UnitDefinitions")
+            for unit in sorted(units):
+                ElementTree.SubElement(ElementTree.SubElement(definitions, "Unit", name=unit), "BaseUnit",
+                                       **UNIT_BASES[unit])
+            children = list(root)
+            root.insert(children.index(root.find("CoSimulation")) + 1, definitions)
         outputs = root.find("ModelStructure/Outputs")
         if outputs is not None:
             for unknown in outputs.findall("Unknown"):

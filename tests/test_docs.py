@@ -1,0 +1,83 @@
+"""The documentation says what the code does: its examples run, its tables are current, its links resolve."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fmu_hinf.app.scenario_files import LAYOUT, scenario_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def code_blocks(path: Path, language: str) -> list[str]:
+    return re.findall(rf"```{language}\n(.*?)```", path.read_text(encoding="utf-8"), flags=re.S)
+
+
+def test_the_five_documents_exist_and_the_readme_links_to_them():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    for name in ("theory", "scenario-files", "fmu-reference", "interoperability", "performance"):
+        assert (ROOT / "docs" / f"{name}.md").is_file(), name
+        assert f"docs/{name}.md" in readme, name
+
+
+@pytest.mark.parametrize("path", DOCUMENTS, ids=lambda path: path.name)
+def test_no_document_points_outside_the_repository_or_at_this_machine(path):
+    text = path.read_text(encoding="utf-8")
+    for pattern in (r"\.\./shared", r"SPEC\.md", r"/root/", r"/work/", r"/tmp/", r"/home/", r"pyenv"):
+        assert not re.search(pattern, text), pattern
+
+
+@pytest.mark.parametrize("path", DOCUMENTS, ids=lambda path: path.name)
+def test_every_relative_link_resolves(path):
+    for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", path.read_text(encoding="utf-8")):
+        assert (path.parent / target).exists(), target
+
+
+def test_the_fmu_reference_tables_are_what_the_interfaces_say():
+    result = subprocess.run([sys.executable, str(ROOT / "tools" / "fmu_reference.py"), "--check"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+
+
+def test_the_scenario_file_reference_names_every_key_of_the_layout():
+    text = (ROOT / "docs" / "scenario-files.md").read_text(encoding="utf-8")
+    for table, keys in LAYOUT.items():
+        for key in keys:
+            assert f"`{key}`" in text or (not table and f"`[{key}]`" in text), f"{table}.{key}"
+
+
+def test_the_minimal_scenario_file_of_the_reference_loads_and_designs(tmp_path):
+    import tomllib
+
+    from fmu_hinf import design_scenario
+    (block,) = code_blocks(ROOT / "docs" / "scenario-files.md", "toml")
+    scenario = scenario_from_dict(tomllib.loads(block), source=tmp_path / "first-order.toml")
+    assert scenario.name == "first-order" and scenario.tN == 0.2
+    assert design_scenario(scenario).stage2.certificate.passed
+
+
+@pytest.mark.slow
+def test_the_fmpy_recipe_of_the_fmu_reference_runs_and_ends_in_stage_3(built, designs):
+    (recipe,) = code_blocks(ROOT / "docs" / "fmu-reference.md", "python")
+    folder = built["example1"].folder
+    recipe = recipe.replace("fmu-build/example1", str(folder))
+    namespace = {}
+    exec(compile(recipe, "fmu-reference.md", "exec"), namespace)  # noqa: S102 - the documentation's own code
+    assert namespace["stage"] == 3
+    assert namespace["K3"] == pytest.approx(float(designs["example1"].K3[0, 0]), rel=1e-9)
+
+
+@pytest.mark.slow
+def test_the_python_session_of_the_readme_runs(tmp_path, monkeypatch):
+    blocks = [block for block in code_blocks(ROOT / "README.md", "python") if "import fmu_hinf" in block]
+    assert len(blocks) == 1
+    monkeypatch.chdir(tmp_path)  # it builds FMUs into the working directory
+    namespace = {}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)  # noqa: S102 - the README's own code
+    assert namespace["paths"].x.shape[0] == 1000 and namespace["mc"].paths == 100_000
+    assert [switch["stage"] for switch in namespace["result"].switches] == [1, 2, 3]
+    assert (tmp_path / "my-fmus" / "HybridHinfController.fmu").is_file()
