@@ -224,7 +224,7 @@ def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturb
         worst_gain = None
         if worst:
             worst_gain = np.zeros((scenario.nv, 2 * n)) if s == 1 else design.worst_case_gain(s)
-        stages.append(StageLoop(s, stage_gain(s, design.K2, design.K3), worst_gain, open_drift, A1.copy(),
+        stages.append(StageLoop(s, stage_gain(s, design.K2, design.K3, n, plant.nu), worst_gain, open_drift, A1.copy(),
                                 control_input, B1, B2, error_weight, scenario.R,
                                 None if s == 1 else (design.P2 if s == 2 else design.P3)))
     random = any(signal.is_random for signal in scenario.disturbances.values()) and not worst
@@ -301,49 +301,71 @@ class StepMaps:
     h: np.ndarray
 
 
+def _noise_parts(step, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a, b, c) with ``step(ΔW) = a + b ΔW + c (ΔW² − h)``, read off the step at ΔW = 0, ±1.
+
+    Both schemes are polynomials of degree two in ΔW, so three evaluations give the parts
+    exactly (up to rounding); c is zero for Euler–Maruyama.
+    """
+    zero, plus, minus = step(0.0), step(1.0), step(-1.0)
+    c = (plus + minus - 2 * zero) / 2
+    return zero + c * h, (plus - minus) / 2, c
+
+
 def step_maps(loop: ClosedLoop, scheme: str | None = None) -> StepMaps:
-    """The per-step maps of the scheme (default: the scenario's) for a loop with known disturbances."""
+    """The per-step maps of the scheme (default: the scenario's) for a loop with known disturbances.
+
+    The plant rows are read off the plant's own step function
+    (:func:`fmu_hinf.dynamics.sde.plant_step`, the one the FMUs run) with the stage's law and
+    worst-case disturbance as inputs, the reference rows off the exact reference step: the maps
+    describe the scheme, they do not write it a second time.
+    """
     from ..core.options import SCHEME
+    from ..dynamics.sde import plant_step
     scheme = SCHEME.check(scheme or loop.scenario.scheme, "scheme")
     if loop.v is None:
         raise InputError("disturbances", "the step maps need the disturbances on the grid; band-limited noise "
                                          "differs per path (use the numpy engine)")
-    scenario, n = loop.scenario, loop.n
-    nv3 = scenario.B3.shape[1]
-    A1 = scenario.plant.A1
+    scenario, n, plant = loop.scenario, loop.n, loop.scenario.plant
+    nv1, nv2 = plant.nv1, plant.nv2
+    split = [nv1, nv1 + nv2]
     h = np.diff(loop.times)
     keys, maps = {}, []
     index = np.empty(h.size, dtype=int)
     c0, c1, c2 = (np.zeros((h.size, 2 * n)) for _ in range(3))
     models = {s: loop.reference_model(s) for s in (1, 2, 3)}
+    basis = np.eye(2 * n)
+
+    def plant_parts(stage_loop, z, v, step):
+        """The noise parts of the plant step from states z (rows), with the stage's u and the given v."""
+        u = z @ stage_loop.gain.T
+        if stage_loop.worst_gain is not None:
+            v = v + z @ stage_loop.worst_gain.T
+        v1, v2, _ = np.split(v, split, axis=-1)
+        return _noise_parts(lambda dW: plant_step(plant, z[:, :n], u, v1, v2, dW, step, scheme), step)
+
     for k, step in enumerate(h):
         stage_loop = loop.loop(k)
         replayed = loop.replayed(k)
         key = (int(loop.stage[k]), float(step), replayed)
         if key not in keys:
-            F, N = stage_loop.drift[:n], stage_loop.diffusion[:n]
             M0, M1, M2 = (np.zeros((2 * n, 2 * n)) for _ in range(3))
-            M0[:n] = h[k] * F
-            M0[:n, :n] += np.eye(n)
-            M1[:n] = N
-            if scheme == "milstein":
-                M2[:n] = 0.5 * A1 @ N
+            for M, part in zip((M0, M1, M2), plant_parts(stage_loop, basis, np.zeros((2 * n, scenario.nv)), step)):
+                M[:n] = part.T
             if not replayed:
                 Phi, Gamma = models[key[0]].propagator(step)
                 M0[n:, n:] = Phi
                 if stage_loop.worst_gain is not None:
-                    M0[n:] += Gamma @ stage_loop.worst_gain[scenario.nv - nv3:]
+                    M0[n:] += Gamma @ stage_loop.worst_gain[split[1]:]
             keys[key] = len(maps)
             maps.append((M0, M1, M2))
         index[k] = keys[key]
         v = loop.v[k]
-        f, g = stage_loop.input_drift[:n] @ v, stage_loop.input_diffusion[:n] @ v
-        c0[k, :n], c1[k, :n] = step * f, g
-        if scheme == "milstein":
-            c2[k, :n] = 0.5 * A1 @ g
+        for c, part in zip((c0, c1, c2), plant_parts(stage_loop, np.zeros((1, 2 * n)), v[None], step)):
+            c[k, :n] = part[0]
         if replayed:
             c0[k, n:] = replay(scenario.times, scenario.Xr, loop.times[k + 1])
         else:
-            c0[k, n:] = models[key[0]].propagator(step)[1] @ v[scenario.nv - nv3:]
+            c0[k, n:] = models[key[0]].propagator(step)[1] @ v[split[1]:]
     M0, M1, M2 = (np.array([entry[i] for entry in maps]) for i in range(3))
     return StepMaps(index, M0, M1, M2, c0, c1, c2, h)

@@ -21,7 +21,7 @@ from ..core.errors import InputError
 from ..core.grid import same_time, time_tolerance
 from ..core.options import DesignOptions
 from ..core.scenario import Scenario
-from ..core.systems import Plant, error_map, worst_case_gain
+from ..core.systems import Plant, worst_case_gain
 from ..synthesis.pipeline import Design, design_from_samples
 
 
@@ -57,11 +57,11 @@ def stage_control(stage: int, K2, K3, x, xr, nu: int) -> np.ndarray:
     return (x - xr) @ K3.T
 
 
-def stage_gain(stage: int, K2, K3) -> np.ndarray:
-    """The law as one matrix on x̃ = [x; xr]: u = G x̃ with G = 0, K2 or K3 [I, −I]."""
-    if stage == 1:
-        return np.zeros_like(np.asarray(K2, dtype=float))
-    return np.asarray(K2, dtype=float) if stage == 2 else np.asarray(K3, dtype=float) @ error_map(np.shape(K3)[1])
+def stage_gain(stage: int, K2, K3, n: int, nu: int) -> np.ndarray:
+    """The law as one matrix on x̃ = [x; xr] (u = G x̃), read off :func:`stage_control` itself."""
+    basis = np.eye(2 * n)
+    return stage_control(stage, np.asarray(K2, dtype=float), np.asarray(K3, dtype=float), basis[:, :n],
+                         basis[:, n:], nu).T
 
 
 @dataclass(frozen=True)
