@@ -13,8 +13,8 @@ A session in Python:
 >>> import fmu_hinf
 >>> scenario = fmu_hinf.load_scenario("example1")
 >>> design = fmu_hinf.design_scenario(scenario)
->>> round(float(design.K3[0, 0]), 4)
--0.5027
+>>> round(design.stage3.rho_K3, 5)      # the ρ the stage-3 gain attains
+0.74029
 >>> run = fmu_hinf.simulate(scenario, paths=10)
 >>> run.x.shape
 (10, 601, 1)

@@ -8,10 +8,11 @@ from fmu_hinf.synthesis.certificates import certify_theorem2, certify_theorem3
 from fmu_hinf.core.errors import InputError
 from fmu_hinf.synthesis.lmi import theorem2_lmi
 from fmu_hinf.synthesis.lyapunov import mean_square_stable, solve_generalized_lyapunov
-from fmu_hinf.synthesis.riccati import RiccatiFailure, solve_riccati
+from fmu_hinf.synthesis import riccati
+from fmu_hinf.synthesis.riccati import RiccatiFailure, find_fold, min_rho_riccati, solve_riccati
 from fmu_hinf.core.systems import AugmentedSystem, Plant
 from fmu_hinf.synthesis.state_feedback import min_rho_theorem2, synthesize_theorem2
-from fmu_hinf.synthesis.error_feedback import _RiccatiOracle, fixed_gain_min_rho, synthesize_theorem3
+from fmu_hinf.synthesis.error_feedback import _FoldOracle, fixed_gain_min_rho, synthesize_theorem3
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
@@ -133,18 +134,55 @@ def test_riccati_effort_design_reaches_the_one_dimensional_optimum(systems):
     assert abs(design.K3[0, 0] - grid[int(np.argmin(scan))]) < 0.01
 
 
-def test_fold_gradient_matches_finite_differences(systems):
+@pytest.mark.parametrize("margin", [0.0, 1e-3])
+def test_fold_gradient_matches_finite_differences(systems, margin):
+    # with a margin, ε = margin·‖Q̃ + C'K3'RK3C‖₂ moves with K3, and the gradient must carry that term
     system = systems["example2"]
-    K = -0.5 * np.eye(3) + 0.1
-    oracle = _RiccatiOracle(system, effort=True, rho_hint=0.9, margin=0.0)
-    value, gradient = oracle(K)
-    step = 1e-5
+    # generic, so that the top eigenvalue of Q̃ + C'K'RKC is simple and ε is differentiable
+    K = np.array([[-0.5, 0.1, 0.2], [0.0, -0.4, 0.1], [0.3, 0.0, -0.6]])
+    value, gradient = _FoldOracle(system, effort=True, rho_hint=0.9, margin=margin)(K)
+    step = 1e-6
     for index in [(0, 0), (1, 2), (2, 1)]:
         E = np.zeros_like(K)
         E[index] = step
-        difference = (_RiccatiOracle(system, True, 0.9, 0.0)(K + E)[0]
-                      - _RiccatiOracle(system, True, 0.9, 0.0)(K - E)[0]) / (2 * step)
-        assert gradient[index] == pytest.approx(difference, rel=1e-4)
+        difference = (_FoldOracle(system, True, 0.9, margin)(K + E)[0]
+                      - _FoldOracle(system, True, 0.9, margin)(K - E)[0]) / (2 * step)
+        assert gradient[index] == pytest.approx(difference, rel=1e-6)
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_the_fold_is_the_smallest_rho_to_machine_precision(systems, name):
+    system = systems[name]
+    inequality = system.theorem3(np.zeros((system.plant.nu, system.n)))
+    fold = find_fold(inequality, 1.0)
+    assert fold.newton_steps > 0
+    solve_riccati(inequality, fold.rho * (1 + 1e-9))           # feasible just above ρ*
+    with pytest.raises(RiccatiFailure):
+        solve_riccati(inequality, fold.rho * (1 - 1e-9))       # and not just below
+    # S is the left null vector of the closed-loop operator, a covariance of trace 1
+    A_closed, A1_closed = inequality.closed_loop(fold.P, fold.rho)
+    image = A_closed @ fold.S + fold.S @ A_closed.T + A1_closed @ fold.S @ A1_closed.T
+    assert np.abs(image).max() < 1e-9 * np.abs(A_closed).max()
+    assert np.trace(fold.S) == pytest.approx(1.0) and np.linalg.eigvalsh(fold.S).min() > -1e-9
+
+
+def test_a_warm_fold_takes_at_most_three_newton_steps(systems):
+    system = systems["example2"]
+    K = -0.5 * np.eye(3) + 0.1
+    first = find_fold(system.theorem3(K, effort=True), 0.9)
+    nearby = find_fold(system.theorem3(K * (1 + 1e-4), effort=True), 0.9, warm=first)
+    assert 1 <= nearby.newton_steps <= 3  # quadratic convergence: the third step only confirms
+    assert nearby.rho == pytest.approx(find_fold(system.theorem3(K * (1 + 1e-4), effort=True), 0.9).rho, rel=1e-13)
+
+
+def test_above_the_newton_limit_the_fold_is_bisected(systems, monkeypatch):
+    inequality = systems["example2"].theorem3(np.zeros((3, 3)))
+    newton = find_fold(inequality, 1.0)
+    monkeypatch.setattr(riccati, "FOLD_LIMIT", 0)
+    bisected = find_fold(inequality, 1.0)
+    assert bisected.newton_steps == 0 and bisected.phi is None
+    assert bisected.rho >= newton.rho and bisected.rho == pytest.approx(newton.rho, rel=2e-9)
+    assert np.abs(bisected.S - newton.S).max() < 1e-3
 
 
 def test_lmi_gain_from_theorem2_works_too(systems):

@@ -18,12 +18,16 @@ The two routes:
 
 ``method="riccati"`` (no SDP solver)
     The fixed-gain oracle ρ*(K3) is the smallest ρ of the bounded-real
-    Riccati equation (bisection on Newton's method). Its gradient is exact:
-    the stabilising branch ends at ρ* in a fold, where the closed-loop
-    Lyapunov operator has a left null vector S ≥ 0, and the implicit-function
-    theorem gives ``∇ρ* = (B̃'P + R K3 C) S C' / (ρ tr(L S L'))`` (R-term only
-    with effort). With it, L-BFGS (effort) and SLSQP (min-norm) converge in
-    tens of oracle calls, where derivative-free search needed hundreds.
+    Riccati equation, where its stabilising branch ends in a fold; Newton's
+    method on the fold finds it to machine precision (:func:`~fmu_hinf.synthesis.riccati.find_fold`).
+    There the closed-loop Lyapunov operator has a left null vector S ≥ 0 (trace 1),
+    and the implicit-function theorem gives the exact gradient
+    ``∇ρ* = [(B̃'P + R K3 C) S C' + margin·R K3 C v v'C'] / (ρ tr(L S L'))``
+    (R-terms only with effort; v is the top eigenvector of the effort-weighted Q,
+    whose norm sets ε). With it, L-BFGS minimises ρ* (effort), and a walk on
+    rays turned towards −∇ρ* finds the smallest ‖K3‖ on ρ* = ρ (min-norm). The
+    native controller runs the same algorithms, so both designs agree to the
+    optimisers' tolerances.
 ``method="lmi"`` (cvxpy)
     Start from the convex restriction ``C X = Mc C``, then alternate LMIs: P
     with the most slack for the current K3, then K3 for that P. Each half-step
@@ -37,15 +41,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from ..core.errors import InputError
 from ..core.options import DEFAULT_MARGIN, METHOD, THEOREM3
 from ..core.systems import AugmentedSystem
 from .certificates import Certificate, certify_theorem3
-from .riccati import RiccatiFailure, boundary_covariance, min_rho_riccati, solve_riccati
+from .riccati import Fold, RiccatiFailure, find_fold, solve_riccati
+
 SLACK = 1e-3
 """The min-norm design aims at ρ/(1+SLACK), so the certificate at ρ keeps a margin."""
+
+BUDGET = 200
+"""Iterations allowed to the Riccati-route optimisers."""
+
+GTOL, FTOL, MEMORY, ARMIJO = 1e-9, 1e-12, 10, 1e-4
+"""L-BFGS: gradient and relative-decrease tolerances, pairs kept, sufficient-decrease constant."""
+
+RAY_STEPS, RAY_RTOL, MIN_TURN = 60, 1e-10, 1e-6
+"""Min-norm walk: steps and relative tolerance on a ray, smallest turn towards −∇ρ*."""
 
 
 @dataclass(frozen=True)
@@ -89,16 +102,18 @@ class Theorem3Design:
     epsilon: float
 
 
-class _RiccatiOracle:
-    """ρ*(K3) and its gradient from the bounded-real Riccati equation, cached per gain."""
+class _FoldOracle:
+    """ρ*(K3) and its gradient, from the fold of the bounded-real Riccati branch, cached per gain.
 
-    RTOL = 1e-9
+    Each call starts Newton's method on the fold from the previous gain's fold (:func:`find_fold`), so along
+    a search it costs one or two Newton steps.
+    """
 
     def __init__(self, system: AugmentedSystem, effort: bool, rho_hint: float, margin: float):
         self.system, self.effort, self.margin = system, effort, margin
         self.rho_hint = rho_hint
         self.calls = 0
-        self.last = None
+        self.warm: Fold | None = None
         self.cache: dict[bytes, tuple[float, np.ndarray]] = {}
 
     def __call__(self, K3: np.ndarray) -> tuple[float, np.ndarray]:
@@ -108,28 +123,32 @@ class _RiccatiOracle:
             return self.cache[key]
         self.calls += 1
         inequality = self.system.theorem3(K3, effort=self.effort)
-        start, low = (self.rho_hint, None) if self.last is None else (self.last * 1.01, self.last * 0.99)
         try:
-            rho, solution = min_rho_riccati(inequality, start, rtol=self.RTOL, margin=self.margin, low_guess=low)
-        except RiccatiFailure:
-            rho, solution = float("inf"), None
-        try:
-            gradient = np.zeros_like(K3) if solution is None else self._gradient(K3, inequality, solution)
-        except RiccatiFailure:  # no gradient: the optimiser stops and the best point so far stands
-            gradient = np.zeros_like(K3)
-        self.last = rho if np.isfinite(rho) else self.last
-        self.cache[key] = (rho, gradient)
-        return rho, gradient
+            fold = find_fold(inequality, self.rho_hint, margin=self.margin, warm=self.warm)
+        except RiccatiFailure:  # not mean-square stabilising
+            result = (float("inf"), np.zeros_like(K3))
+        else:
+            self.warm = fold
+            result = (fold.rho, self._gradient(K3, inequality, fold))
+        self.cache[key] = result
+        return result
 
     def value(self, K3) -> float:
         return self(K3)[0]
 
-    def _gradient(self, K3, inequality, solution) -> np.ndarray:
+    def _gradient(self, K3: np.ndarray, inequality, fold: Fold) -> np.ndarray:
+        # implicit-function theorem at the fold: ⟨S, ∂F/∂K3⟩ + ⟨S, ∂F/∂γ⟩ dγ = 0 with ∂F/∂γ = −L'L, γ = ρ²
         system = self.system
-        S = boundary_covariance(inequality, solution)
-        L = inequality.disturbance_gain(solution.P, solution.rho)
-        coupling = system.B.T @ solution.P + (system.R @ K3 @ system.C if self.effort else 0)
-        return coupling @ S @ system.C.T / (solution.rho * np.trace(L @ S @ L.T))
+        coupling = system.B.T @ fold.P
+        if self.effort:
+            control = system.R @ K3 @ system.C
+            coupling = coupling + control
+        numerator = coupling @ fold.S @ system.C.T
+        if self.effort and self.margin:
+            # ε = margin·‖Q(K3)‖₂ moves with K3 as well: dε = 2·margin·v'C'K3'R dK3 C v (v: top eigenvector)
+            top = np.linalg.eigh(inequality.Q)[1][:, -1]
+            numerator = numerator + self.margin * np.outer(control @ top, system.C @ top)
+        return numerator / (fold.rho * np.trace(fold.L @ fold.S @ fold.L.T))
 
 
 def fixed_gain_lyapunov(system: AugmentedSystem, K3, rho: float, *, effort: bool = False,
@@ -164,7 +183,7 @@ def fixed_gain_min_rho(system: AugmentedSystem, K3, *, effort: bool = False, met
             return theorem3_fixed_gain_lmi(system, K3, None, effort=effort, margin=margin).rho
         except LmiFailure:
             return float("inf")
-    return _RiccatiOracle(system, effort, rho_hint, margin).value(K3)
+    return _FoldOracle(system, effort, rho_hint, margin).value(K3)
 
 
 def _starts(system: AugmentedSystem, K2) -> list[np.ndarray]:
@@ -177,57 +196,118 @@ def _starts(system: AugmentedSystem, K2) -> list[np.ndarray]:
     return [Kx, -Kr, (Kx - Kr) / 2]
 
 
-def _riccati_min_norm(oracle: _RiccatiOracle, target: float, starts: list[np.ndarray], budget: int) -> np.ndarray:
-    feasible = next((scale * start for start in starts for scale in 2.0 ** np.arange(12)
-                     if oracle.value(scale * start) <= target), None)
-    if feasible is None:
-        raise InputError("rho", f"no error-feedback gain found that attains ρ = {target:.6g}")
-    feasible = _ray_boundary(oracle, target, feasible)
-    shape = feasible.shape
-    result = scipy.optimize.minimize(
-        lambda k: (float(k @ k), 2 * k), feasible.ravel(), jac=True, method="SLSQP",
-        constraints=[{"type": "ineq", "fun": lambda k: target - oracle(k)[0], "jac": lambda k: -oracle(k)[1].ravel()}],
-        options={"maxiter": budget, "ftol": 1e-10})
-    candidate = _pull_into_feasible(oracle, target, result.x.reshape(shape), feasible)
-    return candidate if np.linalg.norm(candidate) < np.linalg.norm(feasible) else feasible
+def _ray_to_target(oracle: _FoldOracle, direction: np.ndarray, target: float, limit: float) -> np.ndarray | None:
+    """A multiple s·direction (0 < s ≤ limit) where ρ* meets the target from below; None if s = limit misses it.
 
-
-def _ray_boundary(oracle: _RiccatiOracle, target: float, feasible: np.ndarray, steps: int = 24) -> np.ndarray:
-    """The smallest multiple s·K (s ∈ (0, 1]) of a feasible K that still attains the target."""
-    low, high = 0.0, 1.0
-    for _ in range(steps):
-        middle = (low + high) / 2
-        if oracle.value(middle * feasible) <= target:
-            high = middle
-        else:
-            low = middle
-    return high * feasible
-
-
-def _pull_into_feasible(oracle: _RiccatiOracle, target: float, candidate: np.ndarray, feasible: np.ndarray,
-                        steps: int = 30) -> np.ndarray:
-    """The point nearest ``candidate`` on the segment to ``feasible`` that attains the target.
-
-    SLSQP satisfies its constraint only to its own tolerance, so its end point
-    may miss the target by a hair; the segment to a certified point fixes that.
+    Newton's method on s ↦ ρ*(s·direction) − target with the exact slope ∇ρ*·direction, kept inside the
+    bracket [infeasible, feasible] and bisecting when it would leave it; the end point always attains the target.
     """
-    if oracle.value(candidate) <= target:
-        return candidate
-    low, high = 0.0, 1.0  # fraction of the way from candidate to feasible
-    for _ in range(steps):
-        middle = (low + high) / 2
-        if oracle.value(candidate + middle * (feasible - candidate)) <= target:
-            high = middle
+    low, high, scale = 0.0, limit, limit
+    for _ in range(RAY_STEPS):
+        value, gradient = oracle(scale * direction)
+        if value <= target:
+            high = scale
+            if target - value <= RAY_RTOL * target:
+                break
+        elif scale == limit:
+            return None
         else:
-            low = middle
-    return candidate + high * (feasible - candidate)
+            low = scale
+        if high - low <= RAY_RTOL * high:
+            break
+        slope = float(np.sum(gradient * direction))
+        newton = scale - (value - target) / slope if np.isfinite(value) and slope != 0 else np.nan
+        scale = newton if low < newton < high else (low + high) / 2
+    return high * direction
 
 
-def _riccati_min_rho(oracle: _RiccatiOracle, starts: list[np.ndarray], budget: int) -> np.ndarray:
+def _riccati_min_norm(oracle: _FoldOracle, target: float, starts: list[np.ndarray], budget: int) -> np.ndarray:
+    """The smallest-norm K3 with ρ*(K3) ≤ target, walking along rays.
+
+    At the optimum K3 points against ∇ρ* (the first-order condition of min ‖K3‖ on ρ* = target). From a
+    feasible gain read off K2, each step turns the ray towards −∇ρ* and finds where ρ* meets the target on
+    it; the turn is halved until the norm falls, and the walk ends when no turn lowers it.
+    """
+    K3 = next((reached for start in starts for scale in 2.0 ** np.arange(12)
+               if (reached := _ray_to_target(oracle, start, target, scale)) is not None), None)
+    if K3 is None:
+        raise InputError("rho", f"no error-feedback gain found that attains ρ = {target:.6g}")
+    for _ in range(budget):
+        norm = np.linalg.norm(K3)
+        gradient = oracle(K3)[1]
+        length = np.linalg.norm(gradient)
+        if not length > 0:
+            break
+        here, downhill = K3 / norm, -gradient / length
+        turn = 1.0
+        while True:
+            ray = here + turn * (downhill - here)
+            reached = _ray_to_target(oracle, ray / np.linalg.norm(ray), target, 2 * norm)
+            if reached is not None and np.linalg.norm(reached) < norm * (1 - 1e-12):
+                K3 = reached
+                break
+            turn /= 2
+            if turn < MIN_TURN:  # no ray lowers the norm: the first-order condition holds
+                return K3
+        if abs(norm - np.linalg.norm(K3)) <= RAY_RTOL * norm:
+            break
+    return K3
+
+
+def _lbfgs(oracle: _FoldOracle, K: np.ndarray, budget: int) -> np.ndarray:
+    """Minimise ρ*(K) by L-BFGS with backtracking to Armijo's condition, from K.
+
+    Stops when max |∇ρ*| ≤ :data:`GTOL`, when a step lowers ρ* by less than :data:`FTOL` relative, or when
+    no step along the search direction lowers it enough.
+    """
+    shape = K.shape
+    value, gradient = oracle(K)
+    K, gradient = K.ravel().copy(), gradient.ravel()
+    steps: list[np.ndarray] = []
+    changes: list[np.ndarray] = []
+    for _ in range(budget):
+        if not np.isfinite(value) or np.abs(gradient).max() <= GTOL:
+            break
+        direction = -gradient  # the two-loop recursion
+        alphas = []
+        for step, change in zip(reversed(steps), reversed(changes)):
+            alphas.append(step @ direction / (step @ change))
+            direction = direction - alphas[-1] * change
+        if steps:
+            direction = direction * (steps[-1] @ changes[-1]) / (changes[-1] @ changes[-1])
+        for (step, change), alpha in zip(zip(steps, changes), reversed(alphas)):
+            direction = direction + (alpha - change @ direction / (step @ change)) * step
+        slope = gradient @ direction
+        if not slope < 0:  # not a descent direction: restart from the gradient
+            steps, changes = [], []
+            direction, slope = -gradient, -(gradient @ gradient)
+        length = 1.0 if steps else min(1.0, 1.0 / max(np.linalg.norm(gradient), np.finfo(float).tiny))
+        for _ in range(40):
+            trial = K + length * direction
+            trial_value, trial_gradient = oracle(trial.reshape(shape))
+            if np.isfinite(trial_value) and trial_value <= value + ARMIJO * length * slope:
+                break
+            length /= 2
+        else:
+            break
+        trial_gradient = trial_gradient.ravel()
+        step, change = trial - K, trial_gradient - gradient
+        if step @ change > 1e-14 * np.linalg.norm(step) * np.linalg.norm(change):  # curvature information
+            steps.append(step)
+            changes.append(change)
+            if len(steps) > MEMORY:
+                steps.pop(0)
+                changes.pop(0)
+        relative = (value - trial_value) / max(abs(value), abs(trial_value), 1.0)
+        K, value, gradient = trial, trial_value, trial_gradient
+        if relative <= FTOL:
+            break
+    return K.reshape(shape)
+
+
+def _riccati_min_rho(oracle: _FoldOracle, starts: list[np.ndarray], budget: int) -> np.ndarray:
     best = min(starts, key=oracle.value)
-    result = scipy.optimize.minimize(lambda k: (oracle(k)[0], oracle(k)[1].ravel()), best.ravel(), jac=True,
-                                     method="L-BFGS-B", options={"maxiter": budget, "ftol": 1e-8, "gtol": 1e-7})
-    candidate = result.x.reshape(best.shape)
+    candidate = _lbfgs(oracle, best, budget)
     return candidate if oracle.value(candidate) <= oracle.value(best) else best
 
 
@@ -266,7 +346,7 @@ def _lmi_start(system: AugmentedSystem, rho: float | None, effort: bool, margin:
 
 def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str = "min-norm",
                         method: str = "riccati", K2=None, margin: float = DEFAULT_MARGIN,
-                        budget: int = 50) -> Theorem3Design:
+                        budget: int = BUDGET) -> Theorem3Design:
     """Design the stage-3 error-feedback gain K3 and certify it (Theorem 3).
 
     Parameters
@@ -306,7 +386,7 @@ def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str =
     effort = objective == "effort"
     nu, n = system.plant.nu, system.n
     zero = np.zeros((nu, n))
-    oracle = _RiccatiOracle(system, effort, rho, margin)
+    oracle = _FoldOracle(system, effort, rho, margin)
     rho_open_loop = oracle.value(zero)
     lmi_solves = 0
 
@@ -321,8 +401,8 @@ def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str =
             note = "convex restriction, then alternating P/K3 LMIs towards the smallest ‖K3‖"
         else:
             K3 = _riccati_min_norm(oracle, target, _starts(system, K2), budget)
-            note = ("ray bisection from a gain read off K2 to ρ*(K3) = ρ, then SLSQP on ‖K3‖ subject to "
-                    "ρ*(K3) ≤ ρ with the exact fold gradient")
+            note = ("from a gain read off K2, rays turned towards −∇ρ* (exact, at the fold) to where ρ*(K3) meets "
+                    "ρ, until no turn lowers ‖K3‖")
     elif method == "lmi":
         K3, lmi_solves = _lmi_alternate(system, _lmi_start(system, None, True, margin), None, True, margin)
         lmi_solves += 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
@@ -10,7 +12,7 @@ from scipy.linalg.lapack import dtrsyl
 from ..core.errors import NumericalError
 
 KRONECKER_LIMIT = 12
-"""Largest size solved by one dense Kronecker solve; larger sizes iterate on Bartels–Stewart."""
+"""Largest size solved by one dense (packed) Kronecker solve; larger sizes iterate on Bartels–Stewart."""
 
 MAX_SWEEPS = 40
 """Fixed-point sweeps allowed; GMRES takes over as soon as the measured contraction needs more."""
@@ -20,15 +22,67 @@ class LyapunovFailure(NumericalError):
     """The operator ``X ↦ A'X + XA + N'XN`` is not stable (no mean-square stability)."""
 
 
-def _solve_kronecker(A: np.ndarray, N: np.ndarray, Q: np.ndarray) -> np.ndarray:
+@functools.lru_cache(maxsize=None)
+def symmetric_packing(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row and column of each packed coordinate (the upper triangle, row by row), and its weight.
+
+    A symmetric X of this size is the vector ``X[rows, columns]``; ``⟨X, Y⟩ = Σ weights·x·y``.
+    """
+    rows, columns = np.triu_indices(size)
+    rows.flags.writeable = columns.flags.writeable = False
+    weights = np.where(rows == columns, 1.0, 2.0)
+    weights.flags.writeable = False
+    return rows, columns, weights
+
+
+def pack(X: np.ndarray) -> np.ndarray:
+    """The packed coordinates of a symmetric matrix (see :func:`symmetric_packing`)."""
+    rows, columns, _ = symmetric_packing(X.shape[0])
+    return X[rows, columns]
+
+
+def unpack(x: np.ndarray, size: int) -> np.ndarray:
+    """The symmetric matrix with packed coordinates ``x``."""
+    rows, columns, _ = symmetric_packing(size)
+    X = np.empty((size, size))
+    X[rows, columns] = x
+    X[columns, rows] = x
+    return X
+
+
+def packed_operator(A: np.ndarray, N: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """The matrix of ``X ↦ A'X + XA + N'XM + M'XN`` on symmetric X, in packed coordinates.
+
+    ``packed_operator(A, N, N / 2)`` is the generalized Lyapunov operator ``A'X + XA + N'XN``.
+    Working on the m(m+1)/2 independent entries instead of all m² makes a dense solve eight
+    times cheaper, and keeps the symmetry exact.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> A, N, X = rng.standard_normal((3, 3, 3))
+    >>> X = X + X.T
+    >>> image = packed_operator(A, N, N / 2) @ pack(X)
+    >>> bool(np.allclose(unpack(image, 3), A.T @ X + X @ A + N.T @ X @ N))
+    True
+    """
     size = A.shape[0]
+    rows, columns, _ = symmetric_packing(size)
     identity = np.eye(size)
-    operator = np.kron(A.T, identity) + np.kron(identity, A.T) + np.kron(N.T, N.T)
+    # row-major vec(U X V) = kron(U, V') vec(X)
+    full = np.kron(A.T, identity) + np.kron(identity, A.T) + np.kron(N.T, M.T) + np.kron(M.T, N.T)
+    outputs = full[rows * size + columns]
+    # x_ij (i < j) stands for both X_ij and X_ji
+    return outputs[:, rows * size + columns] + np.where(rows == columns, 0.0, outputs[:, columns * size + rows])
+
+
+def _solve_kronecker(A: np.ndarray, N: np.ndarray, Q: np.ndarray) -> np.ndarray:
     try:
-        solution = np.linalg.solve(operator, -Q.reshape(-1))
+        solution = np.linalg.solve(packed_operator(A, N, N / 2), -pack(Q))
     except np.linalg.LinAlgError:
         raise LyapunovFailure("the generalized Lyapunov operator is singular") from None
-    return solution.reshape(size, size)
+    return unpack(solution, A.shape[0])
 
 
 def _solve_schur(A: np.ndarray, N: np.ndarray, Q: np.ndarray, tol: float, max_iterations: int) -> np.ndarray:

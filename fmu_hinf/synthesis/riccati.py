@@ -15,7 +15,8 @@ import scipy.linalg
 from ..core.errors import NumericalError
 from ..core.options import DEFAULT_MARGIN
 from ..core.systems import DissipationInequality
-from .lyapunov import LyapunovFailure, mean_square_stable, solve_generalized_lyapunov
+from .lyapunov import (LyapunovFailure, mean_square_stable, pack, packed_operator, solve_generalized_lyapunov,
+                       symmetric_packing, unpack)
 
 BISECTION_STEPS = 12
 """Newton steps allowed to a warm-started trial inside the ρ bisection."""
@@ -23,6 +24,19 @@ BISECTION_STEPS = 12
 
 COVARIANCE_KRONECKER_LIMIT = 32
 """Largest size for which :func:`boundary_covariance` uses the dense Kronecker solve."""
+
+FOLD_LIMIT = 24
+"""Largest size for which :func:`find_fold` runs Newton's method on the fold (its Jacobian has m(m+1) + 1 rows);
+larger sizes bisect to :data:`FOLD_BISECTION_RTOL`."""
+
+FOLD_STEPS = 30
+"""Newton steps allowed on the fold."""
+
+FOLD_START_RTOL = 1e-3
+"""Relative width of the bisection bracket that starts Newton's method on the fold."""
+
+FOLD_BISECTION_RTOL = 1e-9
+"""Relative width of the bisection bracket where Newton's method on the fold is not used or fails."""
 
 
 class RiccatiFailure(NumericalError):
@@ -284,3 +298,202 @@ def boundary_covariance(inequality: DissipationInequality, solution: RiccatiSolu
             raise RiccatiFailure(f"the boundary covariance is not computable ({exc})") from None
         S = S / np.trace(S)
     return (S + S.T) / 2
+
+
+@dataclass(frozen=True)
+class Fold:
+    """The end of the stabilising branch of a bounded-real Riccati equation: ρ* and what the gradient of ρ* needs.
+
+    Attributes
+    ----------
+    rho : float
+        The smallest ρ with a stabilising solution.
+    P : ndarray
+        The solution there.
+    S : ndarray
+        Left null vector of the closed-loop operator ``X ↦ Ac'X + XAc + A1c'XA1c`` (trace 1): the
+        worst-case covariance.
+    phi : ndarray or None
+        Its right null vector, the direction in which the branch turns (None after bisection).
+    L : ndarray
+        The worst-case disturbance gain ``M(P)⁻¹S(P)'``.
+    epsilon : float
+        The absolute margin in ``H(P) = −εI``.
+    newton_steps : int
+        Steps of Newton's method on the fold (0: found by bisection).
+    """
+
+    rho: float
+    P: np.ndarray
+    S: np.ndarray
+    phi: np.ndarray | None
+    L: np.ndarray
+    epsilon: float
+    newton_steps: int
+
+
+def find_fold(inequality: DissipationInequality, rho_start: float, *, margin: float = DEFAULT_MARGIN,
+              warm: Fold | None = None) -> Fold:
+    """The smallest ρ of a bounded-real Riccati equation, to machine precision, with its worst-case covariance.
+
+    Parameters
+    ----------
+    inequality : DissipationInequality
+        Without a control player (Theorem 3 for a fixed gain, the bounded-real lemma).
+    rho_start : float
+        A first guess of ρ*, as for :func:`min_rho_riccati`.
+    margin : float
+        ε relative to ‖Q‖₂.
+    warm : Fold, optional
+        The fold of a nearby inequality (the previous gain of a search): Newton's method starts there.
+
+    Returns
+    -------
+    Fold
+
+    Raises
+    ------
+    RiccatiFailure
+        When no ρ has a stabilising solution (the closed loop is not mean-square stable).
+
+    Notes
+    -----
+    At ρ* the stabilising solution P(ρ) ends in a fold: ``F(P, γ) = H(P) + εI = 0`` (γ = ρ²) with
+    ``J = D_P F`` singular. Moore and Spence's extended system
+
+    ``F(P, γ) = 0,  J(P, γ) φ = 0,  ⟨φ0, φ⟩ = 1``
+
+    is regular there, so Newton's method on (P, γ, φ) converges quadratically to ρ* itself; a bisection
+    would need some fifty Riccati solves for the same digits. Its Jacobian has the blocks
+    ``D_γF = −L'L``, ``D_P(Jφ)[X] = E'X + XE + F'XA1c + A1c'XF`` with ``E = B1Lφ``, ``F = B2Lφ``,
+    ``Lφ = M⁻¹(B1'φ + B2'φA1c)``, and ``D_γ(Jφ) = −(Lφ'L + L'Lφ)``. The start is a coarse bisection
+    (or ``warm``). The end point is accepted only if M(P) > 0 and every other eigenvalue of J lies in the
+    open left half-plane — the fold of the *stabilising* branch, not of another one; otherwise, and above
+    :data:`FOLD_LIMIT`, a fine bisection decides.
+
+    References
+    ----------
+    G. Moore and A. Spence, "The calculation of turning points of nonlinear equations", SIAM J. Numer.
+    Anal. 17 (1980).
+
+    Examples
+    --------
+    The scalar bounded-real equation ``2aP + q + P²b²/ρ²`` (no diffusion) has its fold at
+    ``ρ* = b·sqrt(q)/|a|``:
+
+    >>> import numpy as np
+    >>> from fmu_hinf.core.systems import DissipationInequality
+    >>> a, b, q = -2.0, 0.5, 3.0
+    >>> h = DissipationInequality(np.array([[a]]), np.zeros((1, 1)), np.array([[b]]), np.zeros((1, 1)),
+    ...                           np.array([[q]]), np.zeros((1, 0)), np.zeros((0, 0)))
+    >>> fold = find_fold(h, 1.0, margin=0.0)
+    >>> bool(abs(fold.rho - b * np.sqrt(q) / abs(a)) < 1e-15), fold.newton_steps > 0
+    (True, True)
+    """
+    if inequality.has_control:
+        raise ValueError("find_fold needs a bounded-real inequality (no control player)")
+    epsilon = _absolute_margin(inequality, margin)
+    if inequality.size <= FOLD_LIMIT:
+        if warm is not None and warm.phi is not None:
+            fold = _fold_newton(inequality, epsilon, warm.P, warm.rho ** 2, warm.phi)
+            if fold is not None:
+                return fold
+            rho_start = warm.rho * 1.01
+        rho, solution = min_rho_riccati(inequality, rho_start, rtol=FOLD_START_RTOL, margin=margin)
+        fold = _fold_newton(inequality, epsilon, solution.P, rho ** 2,
+                            _null_direction(inequality, solution.P, rho ** 2))
+        if fold is not None:
+            return fold
+    rho, solution = min_rho_riccati(inequality, rho_start, rtol=FOLD_BISECTION_RTOL, margin=margin)
+    return Fold(rho, solution.P, boundary_covariance(inequality, solution), None,
+                inequality.disturbance_gain(solution.P, rho), epsilon, 0)
+
+
+def _closed_loop(h: DissipationInequality, P: np.ndarray, gamma: float):
+    M = gamma * np.eye(h.B2.shape[1]) - h.B2.T @ P @ h.B2
+    L = np.linalg.solve(M, h.S(P).T)
+    return M, L, h.A + h.B1 @ L, h.A1 + h.B2 @ L
+
+
+def _null_direction(h: DissipationInequality, P: np.ndarray, gamma: float, sweeps: int = 4) -> np.ndarray:
+    """The eigenvector of the closed-loop operator nearest 0, by inverse iteration from I.
+
+    Near the fold the rightmost eigenvalue is O(sqrt(ρ − ρ*)) and the others are O(1), so a few sweeps
+    give a start well inside the basin of Newton's method.
+    """
+    _, _, A_closed, A1_closed = _closed_loop(h, P, gamma)
+    factors = scipy.linalg.lu_factor(packed_operator(A_closed, A1_closed, A1_closed / 2))
+    x = pack(np.eye(h.size))
+    for _ in range(sweeps):
+        x = scipy.linalg.lu_solve(factors, x)
+        x /= np.abs(x).max()
+    return unpack(x, h.size)
+
+
+def _fold_newton(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma: float,
+                 phi: np.ndarray) -> Fold | None:
+    """Newton's method on the Moore–Spence system from (P, γ, φ); None unless it ends on the stabilising fold."""
+    size = h.size
+    _, _, weights = symmetric_packing(size)
+    count = weights.size
+    x_phi = pack(phi)
+    normal = weights * x_phi / (weights * x_phi @ x_phi)     # ⟨φ0, φ⟩ / ⟨φ0, φ0⟩ = 1
+    identity = np.eye(size)
+    jacobian = np.zeros((2 * count + 1, 2 * count + 1))
+    with np.errstate(all="ignore"):
+        try:
+            for step in range(1, FOLD_STEPS + 1):
+                M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
+                S = h.S(P)
+                F = h.A.T @ P + P @ h.A + h.A1.T @ P @ h.A1 + h.Q + epsilon * identity + S @ L
+                J = packed_operator(A_closed, A1_closed, A1_closed / 2)
+                L_phi = np.linalg.solve(M, (phi @ h.B1 + A1_closed.T @ phi @ h.B2).T)
+                jacobian[:count, :count] = J
+                jacobian[:count, count] = -pack(L.T @ L)
+                jacobian[count:2 * count, :count] = packed_operator(h.B1 @ L_phi, h.B2 @ L_phi, A1_closed)
+                jacobian[count:2 * count, count] = -pack(L_phi.T @ L + L.T @ L_phi)
+                jacobian[count:2 * count, count + 1:] = J
+                jacobian[2 * count, count + 1:] = normal
+                residual = np.concatenate([pack(F), J @ x_phi, [normal @ x_phi - 1]])
+                change = np.linalg.solve(jacobian, -residual)
+                if not np.all(np.isfinite(change)):
+                    return None
+                P = P + unpack(change[:count], size)
+                gamma += change[count]
+                x_phi = x_phi + change[count + 1:]
+                phi = unpack(x_phi, size)
+                if (abs(change[count]) <= 1e-14 * abs(gamma)
+                        and np.abs(change[:count]).max() <= 1e-12 * max(1.0, np.abs(P).max())):
+                    break
+            else:
+                return None
+        except np.linalg.LinAlgError:
+            return None
+    return _accept_fold(h, epsilon, P, gamma, phi, step)
+
+
+def _accept_fold(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma: float, phi: np.ndarray,
+                 steps: int) -> Fold | None:
+    """The fold at (P, γ) if it ends the stabilising branch, with its left null vector; None otherwise."""
+    if not (np.isfinite(gamma) and gamma > 0 and np.all(np.isfinite(P))):
+        return None
+    size = h.size
+    _, _, weights = symmetric_packing(size)
+    M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
+    J = packed_operator(A_closed, A1_closed, A1_closed / 2)
+    # the operator is resolvent-positive: its rightmost eigenvalue is below δ exactly when J − δ maps some
+    # X > 0 to −I; the null vector φ puts 0 in the spectrum, so 0 is the rightmost eigenvalue
+    shifted = J - 1e-8 * np.abs(J).max() * np.eye(weights.size)
+    try:
+        np.linalg.cholesky(M)
+        factors = scipy.linalg.lu_factor(shifted, check_finite=True)
+        np.linalg.cholesky(unpack(scipy.linalg.lu_solve(factors, -pack(np.eye(size))), size))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    y = weights * pack(np.eye(size))   # the left null vector, by inverse iteration on the same factors
+    for _ in range(3):
+        y = scipy.linalg.lu_solve(factors, y, trans=1)
+        y /= np.abs(y).max()
+    S = unpack(y / weights, size)
+    S /= np.trace(S)
+    return Fold(float(np.sqrt(gamma)), (P + P.T) / 2, S, phi, L, epsilon, steps)
