@@ -59,7 +59,8 @@ def test_outputs_declare_their_true_dependencies(built):
     controller = dependencies("controller")
     inputs = ["x[1]", "x[2]", "x[3]", "xr[1]", "xr[2]", "xr[3]"]
     assert controller["u[1]"] == inputs and controller["v_worst[2]"] == inputs
-    assert controller["stage"] == [] and controller["K3[1,1]"] == []
+    # the stage, the samples and the design change when the inputs complete the communication point at tN
+    assert controller["stage"] == inputs and controller["K3[1,1]"] == inputs
 
 
 def test_a_built_fmu_runs_in_a_fresh_process_outside_the_repo_without_the_package(built, scenarios, tmp_path):
