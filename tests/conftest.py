@@ -1,6 +1,9 @@
 """Shared fixtures: the built-in scenarios, their augmented systems and designs, and built FMUs."""
 
+import re
 import warnings
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,3 +55,42 @@ def built(tmp_path_factory, scenarios):
     """The four FMUs of each built-in example, built once per test session."""
     from fmu_hinf.fmu.build import build_fmus
     return {name: build_fmus(scenario, tmp_path_factory.mktemp(name)) for name, scenario in scenarios.items()}
+
+
+NATIVE = ((2, "native-fmi2"), (3, "native-fmi3"))
+
+
+@pytest.fixture(scope="session")
+def built_native(tmp_path_factory, scenarios):
+    """The native FMUs of each built-in example, FMI 2.0 and 3.0: ``{(name, fmi): BuiltFmus}``.
+
+    Built without validation; ``test_native_fmus`` validates every one of them once.
+    """
+    from fmu_hinf.fmu.build import build_fmus
+    return {(name, fmi): build_fmus(scenario, tmp_path_factory.mktemp(f"{name}-native-fmi{fmi}"), native=True,
+                                    fmi=fmi, check=False)
+            for name, scenario in scenarios.items() for fmi, _ in NATIVE}
+
+
+@pytest.fixture(scope="session", params=["python", "native-fmi2", "native-fmi3"])
+def every_variant(request):
+    """Each kind of FMU in turn: ``{name: BuiltFmus}`` of the built-in examples."""
+    if request.param == "python":
+        return request.getfixturevalue("built")
+    fmi = int(request.param[-1])
+    native = request.getfixturevalue("built_native")
+    return {name: native[name, fmi] for name in EXAMPLES}
+
+
+def renamed_plant(source: Path, target: Path, renames: dict) -> Path:
+    """A copy of a plant FMU whose variables carry other names: an FMU as someone else might have built it."""
+    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as copy:
+        for item in original.infolist():
+            data = original.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                text = data.decode("utf-8")
+                for ours, theirs in renames.items():
+                    text = re.sub(f'name="{re.escape(ours)}"', f'name="{theirs}"', text)
+                data = text.encode("utf-8")
+            copy.writestr(item, data)
+    return target

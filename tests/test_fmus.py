@@ -89,8 +89,8 @@ def test_a_built_fmu_runs_in_a_fresh_process_outside_the_repo_without_the_packag
     assert data["stage"][0] == 1 and data["stage"][-1] == 2  # recorded its samples and designed at tN = 1
 
 
-def test_two_instances_of_one_fmu_are_independent(built):
-    path = built["example1"]["plant"]
+def test_two_instances_of_one_fmu_are_independent(every_variant):
+    path = every_variant["example1"]["plant"]
     with Unit(path, "first") as first, Unit(path, "second") as second:
         first.initialize(0.0)
         second.initialize(0.0)
@@ -104,11 +104,11 @@ def test_two_instances_of_one_fmu_are_independent(built):
                                                 + 0.5 * 0.16 * 0.16 * 3.0 * (0.01 - 0.01), rel=1e-12)
 
 
-def test_fmus_of_two_scenarios_and_all_four_roles_coexist_in_one_process(built, scenarios):
+def test_fmus_of_two_scenarios_and_all_four_roles_coexist_in_one_process(every_variant, scenarios):
     from fmu_hinf.cosim.master import run_cosimulation
-    one = run_cosimulation(scenarios["example1"], built["example1"], exogenous="fmu")
-    two = run_cosimulation(scenarios["example2"], built["example2"], exogenous="fmu")
-    again = run_cosimulation(scenarios["example1"], built["example1"], exogenous="fmu")
+    one = run_cosimulation(scenarios["example1"], every_variant["example1"], exogenous="fmu")
+    two = run_cosimulation(scenarios["example2"], every_variant["example2"], exogenous="fmu")
+    again = run_cosimulation(scenarios["example1"], every_variant["example1"], exogenous="fmu")
     assert np.array_equal(one.trajectory.x, again.trajectory.x)
     assert two.trajectory.x.shape[2] == 3 and one.trajectory.x.shape[2] == 1
 
@@ -130,7 +130,7 @@ def drive(unit, role, scenario, steps, start, inputs):
 
 
 @pytest.mark.parametrize("role", ROLES)
-def test_state_replay_is_bit_exact(built, scenarios, role):
+def test_state_replay_is_bit_exact(every_variant, scenarios, role):
     name = "example1" if role == "controller" else "example2"
     scenario = scenarios[name]
     times = scenario.grid()
@@ -143,7 +143,7 @@ def test_state_replay_is_bit_exact(built, scenarios, role):
         "controller": {"x": run.x[0], "xr": run.xr[0]},
     }[role]
     save_at = int(np.searchsorted(times, scenario.tN)) - 3  # the controller crosses tN after the save
-    path = built[name][role]
+    path = every_variant[name][role]
     with Unit(path, "original") as unit, Unit(path, "copy") as copy:
         unit.initialize(scenario.t0)
         drive(unit, role, scenario, save_at, 0, series)
@@ -159,15 +159,15 @@ def test_state_replay_is_bit_exact(built, scenarios, role):
         assert first[0, 1] == 1 and first[-1, 1] == 2  # the replay went across tN: samples, estimate, design
 
 
-def faulty_unit(built, role="plant", **kwargs):
-    unit = Unit(built["example1"][role], f"fault-{role}", **kwargs)
+def faulty_unit(fmus, role="plant", **kwargs):
+    unit = Unit(fmus["example1"][role], f"fault-{role}", **kwargs)
     unit.initialize(0.0)
     return unit
 
 
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
-def test_a_non_finite_input_is_discarded_with_a_message(built, value):
-    with faulty_unit(built) as unit:
+def test_a_non_finite_input_is_discarded_with_a_message(every_variant, value):
+    with faulty_unit(every_variant) as unit:
         with pytest.raises(CosimulationError) as info:
             unit.set("dW", value)
         assert info.value.status == DISCARD
@@ -178,8 +178,8 @@ def test_a_non_finite_input_is_discarded_with_a_message(built, value):
 
 
 @pytest.mark.parametrize("step", [0.0, -0.01])
-def test_a_non_positive_step_size_is_an_error_with_a_message(built, step):
-    with faulty_unit(built) as unit:
+def test_a_non_positive_step_size_is_an_error_with_a_message(every_variant, step):
+    with faulty_unit(every_variant) as unit:
         with pytest.raises(CosimulationError) as info:
             unit.do_step(0.0, step)
         assert info.value.status == ERROR
@@ -193,21 +193,20 @@ def test_a_non_positive_step_size_is_an_error_with_a_message(built, step):
     ("controller", "rho", -1.0, "must be > 0"),
     ("exogenous", "h", 0.0, "must be > 0"),
 ])
-def test_a_setter_given_a_bad_value_is_an_error_with_a_message(built, role, name, value, reason):
-    unit = Unit(built["example1"][role], "bad-value")
+def test_a_setter_given_a_bad_value_is_an_error_with_a_message(every_variant, role, name, value, reason):
+    unit = Unit(every_variant["example1"][role], "bad-value")
     with unit:
-        unit.call("fmi2SetupExperiment", 0, 0.0, 0.0, 0, 0.0)
-        unit.call("fmi2EnterInitializationMode")
+        unit.enter_initialization(0.0)
         with pytest.raises(CosimulationError) as info:
             unit.set(name, value)
         assert info.value.status == ERROR
         assert reason in unit.messages[-1].text
 
 
-def test_an_exception_inside_a_slave_is_an_error_with_its_traceback_even_without_logging(built, scenarios):
-    # ρ = 0.1 is infeasible for Theorem 2: the design at tN raises inside the controller
+def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_variant, scenarios):
+    # ρ = 0.1 is infeasible for Theorem 2: the design at tN fails inside the controller
     scenario = scenarios["example1"]
-    with Unit(built["example1"]["controller"], "infeasible", logging_on=False) as unit:
+    with Unit(every_variant["example1"]["controller"], "infeasible", logging_on=False) as unit:
         unit.initialize(0.0, parameters={"rho": 0.1})
         times = scenario.grid()
         run = simulate(scenario, 1)
@@ -218,5 +217,7 @@ def test_an_exception_inside_a_slave_is_an_error_with_its_traceback_even_without
                 unit.do_step(times[k], times[k + 1] - times[k])
         assert info.value.status == ERROR
         text = unit.messages[-1].text
-        assert "smallest feasible ρ is 0.740278" in text and "Traceback" in text
+        assert "smallest feasible ρ is 0.740278" in text
+        # the Python-source FMUs add the traceback of the exception (the native ones have none)
+        assert ("Traceback" in text) == (every_variant["example1"].variant == "python")
         assert times[k] == scenario.tN

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import renamed_plant
+
 pytestmark = pytest.mark.slow
 
 
@@ -179,3 +181,92 @@ def test_regress_fails_with_a_readable_report_when_a_reference_is_perturbed(scen
     text = format_reports(reports)
     assert reports[0].failures >= 1
     assert "example1: REGRESSED" in text and "FAIL  pinned x[1]     max |Δ| = 1e-06" in text
+
+
+# -- the native FMUs in the same hosts, with an empty environment ------------------------
+
+@pytest.fixture(scope="module")
+def native_ssp(built_native, scenarios, tmp_path_factory):
+    from fmu_hinf.interop.ssp import export_ssp
+    return export_ssp(scenarios["example2"], tmp_path_factory.mktemp("native-ssp") / "example2.ssp",
+                      built_native["example2", 2])
+
+
+@pytest.fixture(scope="module")
+def native_jacobi(built_native, scenarios):
+    from fmu_hinf.cosim.master import run_cosimulation
+    return run_cosimulation(scenarios["example2"], built_native["example2", 2], exogenous="fmu",
+                            ordering="jacobi").trajectory
+
+
+def test_the_ecos_cli_runs_the_native_ssp_with_an_empty_environment(native_ssp, native_jacobi, tmp_path):
+    import subprocess
+    result = subprocess.run(["env", "-i", str(ecos_cli()), "simulate", "--path", str(native_ssp), "--stopTime", "6",
+                             "--stepSize", "0.01"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    data = read_ecos_csv(tmp_path / "example2.csv")
+    x = np.column_stack([data[f"plant::x[{i}][REAL]"] for i in (1, 2, 3)])
+    # the CLI's CSV writer prints 6 decimals (std::to_string); full precision is the next test's
+    assert np.abs(x - native_jacobi.x[0]).max() <= 5e-7
+    assert list(np.unique(data["controller::stage[INT]"])) == [1, 2, 3]
+
+
+def test_ecos_and_libcosim_reproduce_the_jacobi_master_to_1e_12_with_an_empty_environment(native_ssp, native_jacobi,
+                                                                                         tmp_path):
+    import json
+    import subprocess
+    import sys
+    pytest.importorskip("ecospy")
+    pytest.importorskip("libcosimpy")
+    script = Path(__file__).parent / "native" / "external_hosts.py"
+    # no Python variable, nothing but a PATH: ecospy's library unzips through a program it finds on it
+    result = subprocess.run(["env", "-i", "PATH=/usr/bin:/bin", sys.executable, "-I", str(script), str(native_ssp),
+                             "600", "0.01", "3"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    runs = json.loads(result.stdout.strip().splitlines()[-1])
+    scale = np.abs(native_jacobi.x).max()
+    ecos, libcosim = runs["ecos"], runs["libcosim"]
+    assert np.abs(np.array(ecos["x"]) - native_jacobi.x[0]).max() <= 1e-12 * scale
+    assert np.abs(np.array(ecos["xr"]) - native_jacobi.xr[0]).max() <= 1e-12 * scale
+    assert np.abs(np.array(libcosim["x"]) - native_jacobi.x[0, 1:]).max() <= 1e-12 * scale
+    assert np.abs(np.array(libcosim["xr"]) - native_jacobi.xr[0, 1:]).max() <= 1e-12 * scale
+
+
+def test_your_own_plant_fmu_runs_with_the_native_controller_in_ecos(built_native, scenarios, native_jacobi, tmp_path):
+    import subprocess
+    from fmu_hinf.interop.ssp import export_ssp
+    renames = {f"x[{i}]": f"position{i}" for i in (1, 2, 3)} | {f"u[{i}]": f"force{i}" for i in (1, 2, 3)}
+    mine = renamed_plant(built_native["example2", 2]["plant"], tmp_path / "MyPlant.fmu", renames)
+    ssp = export_ssp(scenarios["example2"], tmp_path / "mine.ssp", built_native["example2", 2], plant=mine,
+                     connect=renames)
+    result = subprocess.run(["env", "-i", str(ecos_cli()), "simulate", "--path", str(ssp), "--stopTime", "6",
+                             "--stepSize", "0.01"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    data = read_ecos_csv(tmp_path / "mine.csv")  # ecos names its CSV after the SSP
+    x = np.column_stack([data[f"plant::position{i}[REAL]"] for i in (1, 2, 3)])
+    assert np.abs(x - native_jacobi.x[0]).max() <= 5e-7  # the same loop, to the CSV's 6 decimals
+
+
+def test_your_plant_fmu_must_carry_the_state_and_the_control(built_native, scenarios, tmp_path):
+    from fmu_hinf.core.errors import InputError
+    from fmu_hinf.interop.ssp import export_ssp
+    mine = renamed_plant(built_native["example1", 2]["plant"], tmp_path / "MyPlant.fmu", {"x[1]": "y"})
+    with pytest.raises(InputError) as info:
+        export_ssp(scenarios["example1"], tmp_path / "mine.ssp", built_native["example1", 2], plant=mine)
+    assert info.value.field == "connect" and "no variable 'x[1]'" in info.value.reason
+    assert "--connect x[1]=NAME" in info.value.reason
+    with pytest.raises(InputError) as info:
+        export_ssp(scenarios["example1"], tmp_path / "mine.ssp", built_native["example1", 2], plant=mine,
+                   connect={"x[1]": "y", "u[1]": "y"})
+    assert "'y' is an output, the plant's u[1] needs an input" in info.value.reason
+    with pytest.raises(InputError) as info:
+        export_ssp(scenarios["example1"], tmp_path / "mine.ssp", built_native["example1", 2], plant=mine,
+                   connect={"z[9]": "y"})
+    assert "z[9] is not a connector of the plant" in info.value.reason
+    without_noise = renamed_plant(built_native["example1", 2]["plant"], tmp_path / "Quiet.fmu",
+                                  {"dW": "my_noise", "v1[1]": "gust", "v2[1]": "wave"})
+    ssp = export_ssp(scenarios["example1"], tmp_path / "quiet.ssp", built_native["example1", 2], plant=without_noise)
+    import zipfile
+    ssd = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    assert 'endElement="plant" endConnector="dW"' not in ssd and 'endConnector="u[1]"' in ssd

@@ -106,7 +106,7 @@ def _build(args) -> int:
     from ..fmu.build import build_fmus, validate
 
     scenario = load_scenario(args.scenario)
-    built = build_fmus(scenario, args.output, plain=args.plain)
+    built = build_fmus(scenario, args.output, native=args.native, fmi=args.fmi, plain=args.plain)
     for role, path in built.paths.items():
         problems = validate(path)
         print(f"{path}  ({role}; validate_fmu: {'no problems' if not problems else '; '.join(problems)})")
@@ -124,7 +124,7 @@ def _run(args) -> int:
     if args.seed is not None:
         scenario = scenario.replace(seed=args.seed)
     folder = args.output or f"results/{scenario.name}"
-    fmus = ensure_fmus(scenario, args.fmus)
+    fmus = ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi)
     steps = scenario.grid().size - 1
     show = not args.json and sys.stderr.isatty()
     with tqdm(total=2 * steps - int(round((scenario.T1 - scenario.t0) / scenario.h)), desc="co-simulation",
@@ -138,7 +138,8 @@ def _run(args) -> int:
     rms = data["stage_rms_e"]
     fork = data["fork"]
     print(f"{scenario.name}: {scenario.title}")
-    print(f"  seed {data['seed']}, {data['ordering']}, exogenous inputs from the {data['exogenous']}, "
+    print(f"  {data['fmus']} FMUs, seed {data['seed']}, {data['ordering']}, "
+          f"exogenous inputs from the {data['exogenous']}, "
           f"{data['steps']} steps in {data['wall_time']:.2f} s ({data['steps_per_second']:.0f} steps/s)")
     print("  stage switches: " + ", ".join(f"t = {s['time']:g} → {s['stage']}" for s in data["switches"]))
     print(f"  RMS |e| by stage: {rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}")
@@ -156,7 +157,14 @@ def _export_ssp(args) -> int:
     from ..interop.ssp import export_ssp
 
     scenario = load_scenario(args.scenario)
-    path = export_ssp(scenario, args.output, ensure_fmus(scenario, args.fmus))
+    connect = {}
+    for item in args.connect or []:
+        ours, _, theirs = item.partition("=")
+        if not ours or not theirs:
+            raise InputError("connect", f"expected CONNECTOR=NAME (such as x[1]=position), got {item!r}")
+        connect[ours.strip()] = theirs.strip()
+    path = export_ssp(scenario, args.output, ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi),
+                      plant=args.plant, connect=connect)
     print(path)
     return 0
 
@@ -193,15 +201,19 @@ def _sweep(args) -> int:
     with tqdm(total=total, desc=f"sweep ({args.backend})", unit="task", disable=not sys.stderr.isatty(),
               file=sys.stderr) as bar:
         rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
-                         workers=args.workers, folder=args.fmus, progress=bar.update)
+                         workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
+                         progress=bar.update)
     table = write_table(rows, os.path.join(folder, "sweep.csv"))
     plots = write_plots(rows, grid, folder) if grid and not args.no_plots else []
     summary = summarise(rows, grid)
     if args.json:
         print_json({"table": str(table), "plots": plots, "points": summary})
         return 0
+    from ..fmu.build import variant_name
+    backend = args.backend + (f" ({variant_name(native=args.native, fmi=args.fmi)} FMUs)" if args.backend == "cosim"
+                              else "")
     print(f"{scenario.name}: {len(rows)} tasks ({len(summary)} grid points × {args.seeds} seeds), "
-          f"backend {args.backend}, scheduler {args.scheduler}")
+          f"backend {backend}, scheduler {args.scheduler}")
     names = list(grid)
     print("  " + "".join(f"{name:>10}" for name in names) + "  feasible   mean RMS |e| by stage (1 | 2 | 3)")
     for point in summary:
@@ -222,6 +234,13 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--discount", type=float, help="discount α ≥ 0 (for a non-Hurwitz Âr)")
 
 
+def _add_variant_options(parser: argparse.ArgumentParser, *, fmi3: bool = True) -> None:
+    parser.add_argument("--native", action="store_true",
+                        help="native C FMUs, which run with no Python where they are loaded (default: Python-source)")
+    parser.add_argument("--fmi", type=int, choices=(2, 3) if fmi3 else (2,), default=2,
+                        help="FMI version of the native FMUs (default 2)" if fmi3 else argparse.SUPPRESS)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
 
@@ -237,7 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="build (when needed) and co-simulate the four FMUs; CSV, JSON, figures")
     run.add_argument("scenario", help="built-in name or a TOML file")
     run.add_argument("-o", "--output", help="results folder (default: results/SCENARIO)")
-    run.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO)")
+    run.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO, "
+                                    "fmu-build/SCENARIO-native-fmi2 and so on for native FMUs)")
+    _add_variant_options(run)
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
                      help="gauss-seidel: u(t) from x(t) (default); jacobi: every FMU on the previous outputs")
@@ -250,7 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     build = commands.add_parser("build", help="build the four FMUs of a scenario (plant, reference, source, controller)")
     build.add_argument("scenario", help="built-in name or a TOML file")
-    build.add_argument("-o", "--output", help="output folder (default: fmu-build/SCENARIO)")
+    build.add_argument("-o", "--output", help="output folder (default: fmu-build/SCENARIO, "
+                                              "fmu-build/SCENARIO-native-fmi2 and so on for native FMUs)")
+    _add_variant_options(build)
     build.add_argument("--plain", action="store_true",
                        help="pythonfmu's binary alone: no status shim, no libpython promotion for C hosts")
     build.set_defaults(handler=_build)
@@ -258,7 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
     ssp = commands.add_parser("export-ssp", help="the scenario's four FMUs as one SSP 1.0 package")
     ssp.add_argument("scenario", help="built-in name or a TOML file")
     ssp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
-    ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO)")
+    ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: as for build)")
+    _add_variant_options(ssp, fmi3=False)
+    ssp.add_argument("--plant", help="your own FMI 2.0 plant FMU, driven by the controller in place of the "
+                                     "scenario's StochasticPlant")
+    ssp.add_argument("--connect", action="append", metavar="CONNECTOR=NAME",
+                     help="your plant's name for one of the plant's connectors, e.g. x[1]=position (repeatable); "
+                          "noise inputs it does not have stay unconnected")
     ssp.set_defaults(handler=_export_ssp)
 
     check = commands.add_parser("check", help="validate_fmu, fmutool -check and a smoke run for .fmu/.ssp files")
@@ -284,6 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="LocalCluster worker processes (default: the number of cores)")
     sweep.add_argument("-o", "--output", help="results folder (default: results/sweep-SCENARIO)")
     sweep.add_argument("--fmus", default="fmu-build/sweep", help="where the driver builds the FMU sets (cosim)")
+    _add_variant_options(sweep)
     sweep.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     sweep.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
     sweep.set_defaults(handler=_sweep)

@@ -110,7 +110,7 @@ def fmu_structure(scenario: Scenario, parameters: dict) -> Scenario:
     return task_scenario(scenario, {key: value for key, value in parameters.items() if key == "tN"}, scenario.seed)
 
 
-def build_fmu_sets(scenario: Scenario, tasks: list[Task], folder) -> dict:
+def build_fmu_sets(scenario: Scenario, tasks: list[Task], folder, *, native: bool = False, fmi: int = 2) -> dict:
     """Build (or reuse) one FMU set per structure the tasks need, as bytes a worker can store anywhere.
 
     Workers of a remote cluster need not share this machine's file system, so
@@ -119,16 +119,17 @@ def build_fmu_sets(scenario: Scenario, tasks: list[Task], folder) -> dict:
     Returns
     -------
     dict
-        ``{structure key: {"name": scenario name, "shim": bool, "files": {role: (file name, bytes)}}}``
+        ``{structure key: {"name": scenario name, "variant": str, "files": {role: (file name, bytes)}}}``
     """
-    from ..fmu.build import ensure_fmus
+    from ..fmu.build import ensure_fmus, variant_name
     sets = {}
     for task in tasks:
         structure = fmu_structure(scenario, task.parameters)
         key = scenario_key(structure)
         if key not in sets:
-            built = ensure_fmus(structure, Path(folder) / f"{scenario.name}-{key}")
-            sets[key] = {"name": structure.name, "shim": built.shim,
+            variant = variant_name(native=native, fmi=fmi)
+            built = ensure_fmus(structure, Path(folder) / f"{scenario.name}-{key}-{variant}", native=native, fmi=fmi)
+            sets[key] = {"name": structure.name, "variant": built.variant,
                          "files": {role: (path.name, path.read_bytes()) for role, path in built.paths.items()}}
     return sets
 
@@ -206,7 +207,7 @@ def _cosim_master(scenario: Scenario, key: str, fmu_set: dict):
         for role, (name, content) in fmu_set["files"].items():
             paths[role] = folder / name
             paths[role].write_bytes(content)
-        masters[key] = Master(scenario, BuiltFmus(fmu_set["name"], folder, paths, fmu_set["shim"]))
+        masters[key] = Master(scenario, BuiltFmus(fmu_set["name"], folder, paths, fmu_set["variant"]))
     master = masters[key]
     master.reset(scenario)
     return master
@@ -302,7 +303,8 @@ class _DesignFailed(Exception):
 
 
 def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "engine", scheduler: str = "local",
-              workers: int = 2, folder: str = "fmu-build/sweep", progress=None) -> list[dict]:
+              workers: int = 2, folder: str = "fmu-build/sweep", native: bool = False, fmi: int = 2,
+              progress=None) -> list[dict]:
     """Run every task of ``grid`` × ``seeds`` and return the rows in task order.
 
     Parameters
@@ -322,6 +324,8 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
         Workers of the ``LocalCluster``; ignored otherwise.
     folder : path
         Where the driver builds the FMU sets (cosim).
+    native, fmi : bool, {2, 3}
+        The cosim backend's FMUs: native C FMUs of this FMI version instead of the Python-source ones.
     progress : callable, optional
         Called with 1 after each finished task.
 
@@ -341,7 +345,11 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
     for task in tasks:  # a bad value is the user's error, not a row
         task_scenario(scenario, task.parameters, task.seed)
     data = scenario_to_dict(scenario)
-    build = lambda: build_fmu_sets(scenario, tasks, folder) if backend == "cosim" else None  # noqa: E731
+    if backend == "cosim":
+        from ..fmu.build import variant_name
+        variant_name(native=native, fmi=fmi)  # a bad combination fails before any work
+    build = lambda: (build_fmu_sets(scenario, tasks, folder, native=native, fmi=fmi)  # noqa: E731
+                     if backend == "cosim" else None)
     points = {point_key(task.parameters): task.parameters for task in tasks}
     if scheduler == "serial":
         fmu_sets = build()

@@ -63,6 +63,8 @@ class Cosimulation:
     steps: int
     fork: dict | None = None
     messages: list = field(default_factory=list)
+    variant: str = "python"
+    """Which FMUs ran (:attr:`fmu_hinf.fmu.interface.BuiltFmus.variant`)."""
 
     @property
     def steps_per_second(self) -> float:
@@ -95,7 +97,7 @@ class Master:
     fmus : BuiltFmus
         The scenario's FMUs (from :func:`fmu_hinf.fmu.build.build_fmus`).
     logging_on : bool
-        fmi2Instantiate's loggingOn; FMU messages go to the ``fmu_hinf.fmu.*`` loggers.
+        The instantiation's loggingOn; FMU messages go to the ``fmu_hinf.fmu.*`` loggers.
     exogenous : {"master", "fmu"}
         Where dW and the disturbances come from.
     """
@@ -135,30 +137,28 @@ class Master:
         for role, elements in sources.items():
             if role not in self.units:
                 continue
-            unit = self.units[role]
-            refs = [unit.refs(element)[0] for element in elements]
-            view = (ctypes.c_double * len(refs)).from_buffer(self._outputs.buffer, 8 * offsets[role])
-            self._reads[role] = (unit.bind("fmi2GetReal"), (ctypes.c_uint * len(refs))(*refs), len(refs), view)
+            view = (ctypes.c_double * len(elements)).from_buffer(self._outputs.buffer, 8 * offsets[role])
+            self._reads[role] = (self.units[role].real_reader(elements), view)
         targets: dict[str, list[tuple[str, int]]] = {}
         for start_role, start, end_role, end in links:
             targets.setdefault(end_role, []).append((end, position[(start_role, start)]))
         for role, entries in targets.items():
-            unit = self.units[role]
-            refs = [unit.refs(end)[0] for end, _ in entries]
-            values = _Values(len(refs))
-            self._writes[role] = (unit.bind("fmi2SetReal"), (ctypes.c_uint * len(refs))(*refs), len(refs),
-                                  values, np.array([index for _, index in entries]))
+            gather = np.array([index for _, index in entries])
+            if np.array_equal(gather, np.arange(gather[0], gather[0] + gather.size)):
+                # the inputs sit side by side among the outputs: set them straight from there, no copy
+                values = (ctypes.c_double * gather.size).from_buffer(self._outputs.buffer, 8 * int(gather[0]))
+                self._writes[role] = (self.units[role].real_writer([end for end, _ in entries]), values, None)
+            else:
+                self._writes[role] = (self.units[role].real_writer([end for end, _ in entries]),
+                                      _Values(len(entries)), gather)
         self._exogenous_slice = slice(offsets.get("exogenous", 0), offsets.get("exogenous", 0)
                                       + len(sources.get("exogenous", [])))
         feedthrough = {role: INTERFACES[role].feedthrough for role in self.units}
         # the units whose outputs answer their inputs at once (the controller) are read after those inputs are set
         self._order = {(kind, late): [role for role in self.units if feedthrough[role] == late and role in table]
                        for kind, table in (("read", self._reads), ("write", self._writes)) for late in (False, True)}
-        self._steps = [unit.bind("fmi2DoStep") for unit in self.units.values()]
-        controller = self.units["controller"]
-        self._stage_get = controller.bind("fmi2GetInteger")
-        self._stage_refs = (ctypes.c_uint * 1)(controller.refs("stage")[0])
-        self._stage_value = (ctypes.c_int * 1)()
+        self._steps = [unit.stepper() for unit in self.units.values()]
+        self._stage = self.units["controller"].integer_reader("stage")
         n = self.scenario.n
         self._record = {"x": [position[("plant", f"x[{i}]")] for i in range(1, n + 1)],
                         "xr": [position[("reference", f"xr[{i}]")] for i in range(1, n + 1)],
@@ -170,7 +170,7 @@ class Master:
         self._record["dW"] = position[("exogenous", "dW")] if "exogenous" in sources else None
 
     def reset(self, scenario: Scenario | None = None) -> None:
-        """fmi2Reset every FMU, ready to initialise again — for a new task on the same FMUs.
+        """Reset every FMU, ready to initialise again — for a new task on the same FMUs.
 
         ``scenario`` may replace the scenario as long as the FMUs fit it (the same
         dimensions and number of samples): ρ, T1, h, the seed or the design
@@ -216,19 +216,18 @@ class Master:
     # -- one communication point -------------------------------------------------------
     def _read(self, roles) -> None:
         for role in roles:
-            get, refs, size, view = self._reads[role]
-            get(refs, size, view)
+            read, view = self._reads[role]
+            read(view)
 
     def _write(self, roles) -> None:
         outputs = self._outputs.values
         for role in roles:
-            set_, refs, size, values, gather = self._writes[role]
-            values.values[:] = outputs[gather]
-            set_(refs, size, values.buffer)
-
-    def _stage(self) -> int:
-        self._stage_get(self._stage_refs, 1, self._stage_value)
-        return self._stage_value[0]
+            write, values, gather = self._writes[role]
+            if gather is None:
+                write(values)
+            else:
+                values.values[:] = outputs[gather]
+                write(values.buffer)
 
     def run(self, *, ordering: str = "gauss-seidel", start: int = 0, stop: int | None = None,
             record: Trajectory | None = None, T1: float | None = None, progress=None) -> tuple[Trajectory, list]:
@@ -247,6 +246,8 @@ class Master:
         outputs, record_at = self._outputs.values, self._record
         jacobi = ordering == "jacobi"
         exogenous = self._exogenous_slice
+        # every point's outputs in one row; the trajectory's signals are columns of it, taken after the run
+        history = np.empty((max(stop - start, 0), outputs.size))
         for k in range(start, stop):
             t, h = times[k], times[k + 1] - times[k]
             if self.inputs is not None:
@@ -273,13 +274,16 @@ class Master:
                     raise CosimulationError(f"at t = {t:g} the controller reports stage {stage}, the schedule says "
                                             f"{expected}")
                 previous_stage = stage
-            trajectory.x[0, k], trajectory.xr[0, k] = outputs[record_at["x"]], outputs[record_at["xr"]]
-            trajectory.u[0, k], trajectory.v[0, k] = outputs[record_at["u"]], outputs[record_at["v"]]
-            trajectory.dW[0, k], trajectory.stage[k] = outputs[record_at["dW"]], stage
+            history[k - start] = outputs
+            trajectory.stage[k] = stage
             for do_step in self._steps:
-                do_step(t, h, 1)
+                do_step(t, h)
             if progress is not None:
                 progress(1)
+        steps = slice(start, stop)
+        trajectory.x[0, steps], trajectory.xr[0, steps] = history[:, record_at["x"]], history[:, record_at["xr"]]
+        trajectory.u[0, steps], trajectory.v[0, steps] = history[:, record_at["u"]], history[:, record_at["v"]]
+        trajectory.dW[0, steps] = history[:, record_at["dW"]]
         if stop == times.size - 1:  # the final point
             self._read(self._order["read", False])
             trajectory.x[0, -1], trajectory.xr[0, -1] = outputs[record_at["x"]], outputs[record_at["xr"]]
@@ -365,7 +369,7 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
         wall = time.perf_counter() - started
         messages = [message for unit in master.units.values() for message in unit.messages]
     return Cosimulation(scenario.name, master.seed, ordering, exogenous, trajectory, summary, switches, wall,
-                        times.size - 1, forked, messages)
+                        times.size - 1, forked, messages, fmus.variant)
 
 
 def _fork_report(scenario: Scenario, scheduled: Trajectory, stay: Trajectory, k1: int) -> dict:

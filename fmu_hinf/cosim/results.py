@@ -40,8 +40,8 @@ def write_csv(path, trajectory: Trajectory, scenario: Scenario) -> Path:
 def summary(result: Cosimulation, scenario: Scenario, files: dict | None = None) -> dict:
     """The JSON summary of a run."""
     return {
-        "scenario": scenario.name, "title": scenario.title, "seed": result.seed, "ordering": result.ordering,
-        "exogenous": result.exogenous, "stage_rms_e": result.stage_rms_e(), "switches": result.switches,
+        "scenario": scenario.name, "title": scenario.title, "fmus": result.variant, "seed": result.seed,
+        "ordering": result.ordering, "exogenous": result.exogenous, "stage_rms_e": result.stage_rms_e(), "switches": result.switches,
         **result.controller, "fork": result.fork, "wall_time": result.wall_time, "steps": result.steps,
         "steps_per_second": result.steps_per_second, "files": files or {},
         "warnings": [m.text for m in result.messages if m.status >= 1],

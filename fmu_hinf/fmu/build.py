@@ -37,6 +37,7 @@ from pathlib import Path
 
 from ..core.errors import BuildError
 from ..core.scenario import Scenario
+from .archive import rewrite_archive
 from .bundle import PACKAGE, PACKAGE_ROOT, closure_files, digest, fmus_source_folder
 from .interface import CONFIG_FILE, INTERFACES, BuiltFmus, dimensions
 
@@ -44,8 +45,6 @@ SHIM_SOURCE = Path(__file__).resolve().parent / "fmi_shim.c"
 DEFAULT_FOLDER = Path("fmu-build")
 """Where ``fmu-hinf build`` writes by default (git-ignored)."""
 MANIFEST = "build.json"
-FILE_MODE = 0o644
-"""Permissions of every file inside a built FMU: readable by every user that extracts it."""
 
 
 def slave_source(role: str) -> Path:
@@ -157,26 +156,6 @@ def compile_shim(target: Path, inner_name: str, *, link_python: bool = True) -> 
         raise BuildError(f"compiling the FMU shim failed:\n{exc.stderr}") from None
 
 
-def _entry(name: str, date_time=(2020, 1, 1, 0, 0, 0)) -> zipfile.ZipInfo:
-    info = zipfile.ZipInfo(name, date_time)
-    info.compress_type = zipfile.ZIP_DEFLATED
-    info.external_attr = (0o40755 if name.endswith("/") else 0o100000 | FILE_MODE) << 16
-    return info
-
-
-def rewrite_archive(fmu: Path, renames: dict | None = None, additions: dict | None = None) -> None:
-    """Rewrite an FMU archive with every entry readable by all (``FILE_MODE``), renaming and adding entries."""
-    renames, additions = renames or {}, additions or {}
-    rewritten = fmu.with_suffix(".rewrite")
-    with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as target:
-        for item in source.infolist():
-            target.writestr(_entry(renames.get(item.filename, item.filename), item.date_time),
-                            source.read(item.filename))
-        for name, data in additions.items():
-            target.writestr(_entry(name), data)
-    os.replace(rewritten, fmu)
-
-
 def _install_shim(fmu: Path, identifier: str, work: Path, link_python: bool) -> None:
     inner = f"{identifier}.pythonfmu.so"
     shim = work / f"{identifier}.shim.so"
@@ -195,19 +174,75 @@ def file_hash(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def build_fmus(scenario: Scenario, folder=None, *, plain: bool = False, link_python: bool = True,
-               check: bool = True) -> BuiltFmus:
+def variant_name(*, native: bool = False, fmi: int = 2, plain: bool = False) -> str:
+    """``python``, ``python-plain``, ``native-fmi2`` or ``native-fmi3``: which kind of FMUs a build makes."""
+    if native:
+        from .native import FMI_VERSIONS
+        if plain:
+            raise BuildError("plain: --plain keeps pythonfmu's binary alone; it does not apply to native FMUs")
+        if fmi not in FMI_VERSIONS:
+            raise BuildError(f"fmi: FMI version {fmi!r} is not one of {', '.join(map(str, FMI_VERSIONS))}")
+        return f"native-fmi{fmi}"
+    if fmi != 2:
+        raise BuildError("fmi: the Python-source FMUs are FMI 2.0; build native FMUs for FMI 3.0")
+    return "python-plain" if plain else "python"
+
+
+def default_folder(scenario: Scenario, variant: str) -> Path:
+    """``fmu-build/NAME`` for the Python-source FMUs, ``fmu-build/NAME-native-fmi2`` and so on for the others."""
+    return DEFAULT_FOLDER / (scenario.name if variant.startswith("python") else f"{scenario.name}-{variant}")
+
+
+def _digest(role: str, config: dict, variant: str) -> str:
+    if variant.startswith("native"):
+        from .native import native_digest
+        return native_digest(role, config, int(variant[-1]))
+    return slave_digest(role, config, variant == "python-plain")
+
+
+def _python_fmu(role: str, config: dict, digest: str, work: Path, plain: bool, link_python: bool) -> Path:
+    from pythonfmu.builder import FmuBuilder
+
+    identifier = INTERFACES[role].model_identifier
+    # one bundle per FMU: a module another FMU imported first would point into that FMU's extraction folder,
+    # which its host may delete (fmpy.simulate_fmu does)
+    bundle = f"fmuhinf_{digest}"
+    stage = work / role
+    stage.mkdir()
+    _bundle(stage, bundle, role)
+    (stage / CONFIG_FILE).write_text(json.dumps(config, sort_keys=True), encoding="utf-8")
+    script = _slave_script(stage, role, bundle, digest)
+    try:
+        path = Path(FmuBuilder.build_FMU(script, dest=stage / "out", project_files=[stage / CONFIG_FILE, stage / bundle],
+                                         canGetAndSetFMUstate=True, canSerializeFMUstate=True))
+    except Exception as error:  # noqa: BLE001 - pythonfmu raises plain exceptions
+        raise BuildError(f"pythonfmu could not build {identifier}: {error}") from None
+    finally:
+        sys.modules.pop(script.stem, None)
+    if plain:
+        rewrite_archive(path)
+    else:
+        _install_shim(path, identifier, stage, link_python)
+    return path
+
+
+def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: int = 2, plain: bool = False,
+               link_python: bool = True, check: bool = True) -> BuiltFmus:
     """Build the plant, reference, exogenous-source and controller FMUs of a scenario.
 
     Parameters
     ----------
     scenario : Scenario
     folder : path, optional
-        Output folder (default ``fmu-build/<scenario>``).
+        Output folder (default ``fmu-build/NAME``, or ``fmu-build/NAME-native-fmiK`` for native FMUs).
+    native : bool
+        Native FMUs in C (no Python where they run) instead of Python-source ones.
+    fmi : {2, 3}
+        The FMI version of native FMUs (the Python-source ones are FMI 2.0).
     plain : bool
-        Keep pythonfmu's binary alone (no status shim, no libpython promotion).
+        Python-source FMUs only: keep pythonfmu's binary alone (no status shim, no libpython promotion).
     link_python : bool
-        Let the shim promote libpython in hosts that have no Python.
+        Python-source FMUs only: let the shim promote libpython in hosts that have no Python.
     check : bool
         Validate each FMU with ``fmpy.validation.validate_fmu``; problems raise.
 
@@ -230,41 +265,24 @@ def build_fmus(scenario: Scenario, folder=None, *, plain: bool = False, link_pyt
     ...     sorted(path.name for path in built.paths.values())
     ['ExogenousSource.fmu', 'HybridHinfController.fmu', 'ReferenceTrajectory.fmu', 'StochasticPlant.fmu']
     """
-    from pythonfmu.builder import FmuBuilder
-
-    folder = Path(folder) if folder is not None else DEFAULT_FOLDER / scenario.name
+    variant = variant_name(native=native, fmi=fmi, plain=plain)
+    folder = Path(folder) if folder is not None else default_folder(scenario, variant)
     folder.mkdir(parents=True, exist_ok=True)
     configs = slave_configs(scenario)
-    digests = {role: slave_digest(role, configs[role], plain) for role in INTERFACES}
+    digests = {role: _digest(role, configs[role], variant) for role in INTERFACES}
     with tempfile.TemporaryDirectory(prefix="fmu_hinf_build_") as temporary:
         work = Path(temporary)
         built = {}
         for role, interface in INTERFACES.items():
-            identifier = interface.model_identifier
-            # one bundle per FMU: a module another FMU imported first would point into that FMU's
-            # extraction folder, which its host may delete (fmpy.simulate_fmu does)
-            bundle = f"fmuhinf_{digests[role]}"
-            stage = work / role
-            stage.mkdir()
-            _bundle(stage, bundle, role)
-            (stage / CONFIG_FILE).write_text(json.dumps(configs[role], sort_keys=True), encoding="utf-8")
-            script = _slave_script(stage, role, bundle, digests[role])
-            try:
-                path = Path(FmuBuilder.build_FMU(script, dest=stage / "out",
-                                                 project_files=[stage / CONFIG_FILE, stage / bundle],
-                                                 canGetAndSetFMUstate=True, canSerializeFMUstate=True))
-            except Exception as error:  # noqa: BLE001 - pythonfmu raises plain exceptions
-                raise BuildError(f"pythonfmu could not build {identifier}: {error}") from None
-            finally:
-                sys.modules.pop(script.stem, None)
-            if plain:
-                rewrite_archive(path)
+            if native:
+                from .native import build_native_fmu
+                path = build_native_fmu(role, scenario, fmi, work, digests[role], configs[role]["description"])
             else:
-                _install_shim(path, identifier, stage, link_python)
+                path = _python_fmu(role, configs[role], digests[role], work, plain, link_python)
             if check:
                 problems = validate(path)
                 if problems:
-                    raise BuildError(f"{identifier}.fmu does not validate:\n  " + "\n  ".join(problems))
+                    raise BuildError(f"{interface.model_identifier}.fmu does not validate:\n  " + "\n  ".join(problems))
             built[role] = path
         paths = {}
         for role, path in built.items():
@@ -273,34 +291,40 @@ def build_fmus(scenario: Scenario, folder=None, *, plain: bool = False, link_pyt
             shutil.copyfile(path, staged)
             os.replace(staged, target)
             paths[role] = target
-    manifest = {"scenario": scenario.name, "plain": plain, "fmus": {
+    manifest = {"scenario": scenario.name, "variant": variant, "fmus": {
         role: {"file": path.name, "digest": digests[role], "sha256": file_hash(path)} for role, path in paths.items()}}
     staged = folder / f"{MANIFEST}.part"
     staged.write_text(json.dumps(manifest, indent=2), encoding="utf-8")
     os.replace(staged, folder / MANIFEST)
-    return BuiltFmus(scenario.name, folder, paths, not plain)
+    return BuiltFmus(scenario.name, folder, paths, variant)
 
 
-def current_fmus(scenario: Scenario, folder, *, plain: bool = False) -> BuiltFmus | None:
-    """The FMUs in ``folder`` when the manifest says they are this scenario's, built from today's sources,
-    and every file still has the hash the manifest recorded; None otherwise."""
+def current_fmus(scenario: Scenario, folder, *, native: bool = False, fmi: int = 2,
+                 plain: bool = False) -> BuiltFmus | None:
+    """The FMUs in ``folder`` when the manifest says they are this scenario's, of this variant, built from today's
+    sources, and every file still has the hash the manifest recorded; None otherwise."""
+    variant = variant_name(native=native, fmi=fmi, plain=plain)
     folder = Path(folder)
     try:
         manifest = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
         entries = {role: manifest["fmus"][role] for role in INTERFACES}
+        if manifest.get("variant") != variant:
+            return None
     except (OSError, ValueError, KeyError, TypeError):
         return None
     configs = slave_configs(scenario)
     for role, entry in entries.items():
         path = folder / entry.get("file", "")
-        if (entry.get("digest") != slave_digest(role, configs[role], plain) or not path.is_file()
+        if (entry.get("digest") != _digest(role, configs[role], variant) or not path.is_file()
                 or entry.get("sha256") != file_hash(path)):
             return None
-    return BuiltFmus(scenario.name, folder, {role: folder / entry["file"] for role, entry in entries.items()},
-                     not plain)
+    return BuiltFmus(scenario.name, folder, {role: folder / entry["file"] for role, entry in entries.items()}, variant)
 
 
-def ensure_fmus(scenario: Scenario, folder=None, *, plain: bool = False) -> BuiltFmus:
+def ensure_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: int = 2,
+                plain: bool = False) -> BuiltFmus:
     """The scenario's FMUs in ``folder``: reused when they are current (`current_fmus`), else built."""
-    folder = Path(folder) if folder is not None else DEFAULT_FOLDER / scenario.name
-    return current_fmus(scenario, folder, plain=plain) or build_fmus(scenario, folder, plain=plain)
+    variant = variant_name(native=native, fmi=fmi, plain=plain)
+    folder = Path(folder) if folder is not None else default_folder(scenario, variant)
+    return (current_fmus(scenario, folder, native=native, fmi=fmi, plain=plain)
+            or build_fmus(scenario, folder, native=native, fmi=fmi, plain=plain))

@@ -105,6 +105,14 @@ class Variable:
         """The description, with the meaning of the codes of an option."""
         return f"{self.description}: {CHOICES[self.option].legend()}" if self.option else self.description
 
+    def element_description(self, index: tuple) -> str:
+        """The description of one element (``index`` 0-based, ``()`` for a scalar): which component it is."""
+        if not index:
+            return self.full_description()
+        if len(index) == 1:
+            return f"{self.full_description()} (component {index[0] + 1})"
+        return f"{self.full_description()} (row {index[0] + 1}, column {index[1] + 1})"
+
     def dimensions(self, sizes: dict) -> tuple[int, ...]:
         return tuple(sizes[dimension] for dimension in self.shape)
 
@@ -333,14 +341,18 @@ class BuiltFmus:
     folder : Path
     paths : dict
         Role → path of the ``.fmu``.
-    shim : bool
-        Whether the Python-source FMUs carry the status shim.
+    variant : str
+        ``python`` (Python-source FMUs with the status shim), ``python-plain``, ``native-fmi2`` or ``native-fmi3``.
     """
 
     scenario: str
     folder: Path
     paths: dict
-    shim: bool = True
+    variant: str = "python"
+
+    @property
+    def fmi_version(self) -> int:
+        return 3 if self.variant == "native-fmi3" else 2
 
     def __getitem__(self, role: str) -> Path:
         return self.paths[role]

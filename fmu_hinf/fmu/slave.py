@@ -50,14 +50,6 @@ class Rejected(Exception):
         self.status = status
 
 
-def _index_text(index: tuple) -> str:
-    if not index:
-        return ""
-    if len(index) == 1:
-        return f" (component {index[0] + 1})"
-    return f" (row {index[0] + 1}, column {index[1] + 1})"
-
-
 class GuardedSlave(Fmi2Slave):
     """Base class: configuration, variable table, guarded entry points, hidden state."""
 
@@ -94,7 +86,7 @@ class GuardedSlave(Fmi2Slave):
         causality = getattr(Fmi2Causality, variable.causality)
         for fmi_name, index in element_names(variable.name, shape):
             kwargs = dict(causality=causality, variability=getattr(Fmi2Variability, variable.fmi_variability),
-                          description=variable.full_description() + _index_text(index),
+                          description=variable.element_description(index),
                           getter=self._getter(variable.name, index, dtype),
                           setter=self._setter(variable, index, dtype, fmi_name))
             if variable.causality == "output":

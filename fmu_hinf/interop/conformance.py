@@ -49,7 +49,9 @@ def _fmutool(path: Path) -> Check:
     # fmutool exits 0 even when it finds errors: read its ERROR lines
     errors = [line.split("|", 1)[-1].strip() for line in output.splitlines() if line.startswith("ERROR")]
     passed = result.returncode == 0 and not errors
-    return Check("fmutool -check", path.name, passed, "; ".join(errors) if errors else "compliant with FMI 2.0")
+    verdict = next((line.split("|", 1)[-1].strip() for line in output.splitlines() if "compliant with" in line),
+                   "no errors reported")
+    return Check("fmutool -check", path.name, passed, "; ".join(errors) if errors else verdict)
 
 
 def _smoke_fmu(path: Path) -> Check:

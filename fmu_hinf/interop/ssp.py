@@ -59,7 +59,44 @@ def _start_text(variable) -> str:
     return repr(float(variable.start))
 
 
-def export_ssp(scenario: Scenario, path, fmus: BuiltFmus) -> Path:
+def _own_plant(scenario: Scenario, plant, names: dict | None) -> tuple[Path, dict]:
+    """Check a user's plant FMU against the connections it must carry; the plant element → its variable name.
+
+    The state outputs and the control inputs must be there (under their own names or mapped by ``names``);
+    a noise input (dW, v1, v2) the FMU does not have is left unconnected: such a plant brings its own noise.
+    """
+    plant = Path(plant)
+    if not plant.is_file():
+        raise InputError("plant", f"{str(plant)!r} does not exist")
+    description = read_model_description(str(plant))
+    if not description.fmiVersion.startswith("2"):
+        raise InputError("plant", f"{plant.name} is FMI {description.fmiVersion}; an SSP 1.0 takes FMI 2.0 FMUs")
+    variables = {variable.name: variable for variable in description.modelVariables}
+    names = dict(names or {})
+    ours = {end for _, _, end_role, end in element_links(scenario) if end_role == "plant"}
+    ours |= {start for start_role, start, _, _ in element_links(scenario) if start_role == "plant"}
+    unknown = sorted(set(names) - ours)
+    if unknown:
+        raise InputError("connect", f"{', '.join(unknown)} is not a connector of the plant; they are "
+                                    f"{', '.join(sorted(ours))}")
+    mapping = {}
+    for element in sorted(ours):
+        name = names.get(element, element)
+        causality = "output" if element.startswith("x[") else "input"
+        variable = variables.get(name)
+        if variable is None and element.split("[")[0] in ("dW", "v1", "v2") and element not in names:
+            continue  # the plant's own noise
+        if variable is None:
+            raise InputError("connect", f"{plant.name} has no variable {name!r} for the plant's {element}; "
+                                        f"map it with --connect {element}=NAME")
+        if variable.causality != causality:
+            raise InputError("connect", f"{plant.name}'s {name!r} is an {variable.causality}, the plant's {element} "
+                                        f"needs an {causality}")
+        mapping[element] = name
+    return plant, mapping
+
+
+def export_ssp(scenario: Scenario, path, fmus: BuiltFmus, *, plant=None, connect: dict | None = None) -> Path:
     """Write the scenario as an SSP 1.0 package.
 
     Parameters
@@ -68,6 +105,12 @@ def export_ssp(scenario: Scenario, path, fmus: BuiltFmus) -> Path:
     path : path of the .ssp to write
     fmus : BuiltFmus
         The FMUs to package.
+    plant : path, optional
+        Your own FMI 2.0 plant FMU, in place of the scenario's StochasticPlant: the controller (designed
+        from the scenario's model of the plant) then drives it. It keeps its own parameter values.
+    connect : dict, optional
+        The plant's connectors (``x[1]``, ``u[1]``, ``dW``, ``v1[1]``, …) → your plant's variable names,
+        for those that differ. Noise inputs your plant does not have stay unconnected.
 
     Returns
     -------
@@ -84,14 +127,26 @@ def export_ssp(scenario: Scenario, path, fmus: BuiltFmus) -> Path:
     ...     "SystemStructure.ssd" in zipfile.ZipFile(ssp).namelist()
     True
     """
+    if fmus.fmi_version != 2:
+        raise InputError("fmi", "SSP 1.0 packages FMI 2.0 FMUs (its connectors are scalars); export the native "
+                                "FMI 2.0 FMUs, or load the FMI 3.0 ones into your tool one by one")
     path = Path(path)
+    sources = dict(fmus.paths)
+    rename = {}
+    if plant is not None:
+        sources["plant"], rename = _own_plant(scenario, plant, connect)
+        if any(Path(sources[role]).name == sources["plant"].name for role in COMPONENTS if role != "plant"):
+            raise InputError("plant", f"{sources['plant'].name} has the file name of one of the other FMUs; "
+                                      "rename it")
+    elif connect:
+        raise InputError("connect", "renames the connectors of your own plant FMU; give it with --plant")
     root = ET.Element(_q(SSD, "SystemStructureDescription"), version="1.0", name=scenario.name)
     system = ET.SubElement(root, _q(SSD, "System"), name=scenario.name,
                            description=scenario.title or scenario.name)
     elements = ET.SubElement(system, _q(SSD, "Elements"))
     parameter_files = {}
     for role, component_name in COMPONENTS.items():
-        fmu = fmus[role]
+        fmu = sources[role]
         description = read_model_description(str(fmu))
         component = ET.SubElement(elements, _q(SSD, "Component"), name=component_name,
                                   type="application/x-fmu-sharedlibrary", source=f"resources/{fmu.name}")
@@ -114,6 +169,12 @@ def export_ssp(scenario: Scenario, path, fmus: BuiltFmus) -> Path:
         parameter_files[source] = values
     wiring = ET.SubElement(system, _q(SSD, "Connections"))
     for start_element, start_connector, end_element, end_connector in connections(scenario):
+        if plant is not None and start_element == "plant":  # your plant: its names
+            start_connector = rename[start_connector]
+        elif plant is not None and end_element == "plant":
+            if end_connector not in rename:
+                continue  # a noise input your plant does not have
+            end_connector = rename[end_connector]
         ET.SubElement(wiring, _q(SSD, "Connection"), startElement=start_element, startConnector=start_connector,
                       endElement=end_element, endConnector=end_connector)
     ET.SubElement(root, _q(SSD, "DefaultExperiment"), startTime=repr(scenario.t0), stopTime=repr(scenario.Tf))
@@ -124,7 +185,7 @@ def export_ssp(scenario: Scenario, path, fmus: BuiltFmus) -> Path:
             ET.indent(values)
             archive.writestr(source, ET.tostring(values, encoding="unicode", xml_declaration=True))
         for role in COMPONENTS:
-            archive.write(fmus[role], f"resources/{fmus[role].name}")
+            archive.write(sources[role], f"resources/{Path(sources[role]).name}")
     return path
 
 

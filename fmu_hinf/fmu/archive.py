@@ -1,0 +1,52 @@
+"""FMU archives: every entry readable by every user that extracts it, with a fixed date.
+
+Examples
+--------
+>>> import tempfile, zipfile
+>>> from pathlib import Path
+>>> with tempfile.TemporaryDirectory() as folder:
+...     (Path(folder) / "stage" / "sources").mkdir(parents=True)
+...     _ = (Path(folder) / "stage" / "sources" / "model.c").write_text("int x;")
+...     fmu = write_archive(Path(folder) / "stage", Path(folder) / "Model.fmu")
+...     info = zipfile.ZipFile(fmu).getinfo("sources/model.c")
+>>> oct(info.external_attr >> 16), info.date_time
+('0o100644', (2020, 1, 1, 0, 0, 0))
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+
+FILE_MODE = 0o644
+"""Permissions of every file inside a built FMU: readable by every user that extracts it."""
+
+
+def _entry(name: str, date_time=(2020, 1, 1, 0, 0, 0)) -> zipfile.ZipInfo:
+    info = zipfile.ZipInfo(name, date_time)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = (0o40755 if name.endswith("/") else 0o100000 | FILE_MODE) << 16
+    return info
+
+
+def rewrite_archive(fmu: Path, renames: dict | None = None, additions: dict | None = None) -> None:
+    """Rewrite an FMU archive with every entry readable by all (``FILE_MODE``), renaming and adding entries."""
+    renames, additions = renames or {}, additions or {}
+    rewritten = fmu.with_suffix(".rewrite")
+    with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as target:
+        for item in source.infolist():
+            target.writestr(_entry(renames.get(item.filename, item.filename), item.date_time),
+                            source.read(item.filename))
+        for name, data in additions.items():
+            target.writestr(_entry(name), data)
+    os.replace(rewritten, fmu)
+
+
+def write_archive(folder: Path, fmu: Path) -> Path:
+    """Zip every file below ``folder`` into ``fmu`` (paths relative to the folder, sorted, ``FILE_MODE``)."""
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                archive.writestr(_entry(str(path.relative_to(folder))), path.read_bytes())
+    return fmu

@@ -1,0 +1,58 @@
+/* ExogenousSource: dW over the step that starts at t, drawn for the step the fmu-hinf grid takes from there, and
+ * the disturbances held over that step -- the numbers of the engine and the fmpy master, bit for bit. */
+#include <math.h>
+
+#include "instance.h"
+#include "signals.h"
+#include "timegrid.h"
+
+extern const SignalSpec SIGNAL_SPECS[3]; /* generated from the scenario's disturbances (resources.c) */
+
+static void draw(Instance *instance, double t) {
+    ModelState *m = MODEL;
+    double point, *outputs[3];
+    int k;
+    outputs[0] = REAL(v1), outputs[1] = REAL(v2), outputs[2] = REAL(v3);
+    grid_locate(m->events, m->event_count, REAL(h)[0], t, &point, &m->drawn_step);
+    REAL(dW)[0] = m->sign * stream_normal(&m->brownian) * sqrt(m->drawn_step);
+    for (k = 0; k < 3; k++) signal_value(&SIGNAL_SPECS[k], &m->memory[k], m->state[k], point, outputs[k]);
+}
+
+Status model_start(Instance *instance) {
+    ModelState *m = MODEL;
+    unsigned long long seed = (unsigned long long)INTEGER(seed), path = (unsigned long long)INTEGER(path);
+    unsigned long long source = BOOLEAN(antithetic) ? path - path % 2 : path;
+    int k;
+    m->sign = BOOLEAN(antithetic) && path % 2 ? -1.0 : 1.0;
+    stream_seed(&m->brownian, seed, PURPOSE_BROWNIAN, source);
+    for (k = 0; k < 3; k++) signal_start(&SIGNAL_SPECS[k], &m->memory[k], seed, path);
+    m->event_count = grid_events(REAL(t_obs), DIM_samples, REAL(T1)[0], REAL(Tf)[0], m->events);
+    draw(instance, instance->s.time);
+    return STATUS_OK;
+}
+
+Status model_step(Instance *instance, double t, double h) {
+    if (fabs(h - MODEL->drawn_step) > time_tolerance(t + h))
+        instance_log(instance, STATUS_WARNING, "the master stepped h = %.17g from t = %.17g, but dW was drawn for the "
+                     "grid's step %.17g: its variance does not match the step", h, t, MODEL->drawn_step);
+    draw(instance, t + h);
+    return STATUS_OK;
+}
+
+Status model_check(Instance *instance, int variable, int element, double value) {
+    (void)element;
+    if ((variable == V_seed || variable == V_path) && value < 0)
+        return instance_log(instance, STATUS_ERROR, "%s = %g rejected: must be >= 0", VARIABLES[variable].name, value),
+               STATUS_ERROR;
+    if (variable == V_h && !(value > 0))
+        return instance_log(instance, STATUS_ERROR, "h = %g rejected: the communication step must be > 0", value),
+               STATUS_ERROR;
+    return STATUS_OK;
+}
+
+void model_after_set(Instance *instance, int variable, int element) { (void)instance, (void)variable, (void)element; }
+
+Status model_before_get(Instance *instance) {
+    (void)instance;
+    return STATUS_OK;
+}

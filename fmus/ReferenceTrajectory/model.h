@@ -1,0 +1,11 @@
+/* ReferenceTrajectory: the exact step of the last step size, kept so that it is computed once. */
+#ifndef MODEL_H
+#define MODEL_H
+
+typedef struct {
+    double step;                          /* the step size Phi and Gamma belong to (0: none yet) */
+    double Phi[DIM_n * DIM_n];            /* expm(Ar h) */
+    double Gamma[DIM_n * DIM_nv3];        /* the integral of expm(Ar s) B3 over [0, h] */
+} ModelState;
+
+#endif

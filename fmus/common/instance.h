@@ -1,0 +1,99 @@
+/* One instance of a native fmu-hinf FMU: the variables of its interface table, the model's own state, the
+ * lifecycle, and the checks FMI asks for. fmi2.c and fmi3.c map the two APIs onto these functions; the
+ * model (model.c, one per FMU) implements the model_* callbacks and nothing else. */
+#ifndef FMU_HINF_INSTANCE_H
+#define FMU_HINF_INSTANCE_H
+
+#include <stddef.h>
+
+#include "config.h"  /* generated from the FMU's interface table: dimensions, variables, offsets */
+#include "options.h" /* generated from the option tables: SCHEME_MILSTEIN, METHOD_RICCATI, ... */
+#include "model.h"  /* the model's own state (ModelState), a flat struct */
+
+typedef enum { STATUS_OK, STATUS_WARNING, STATUS_DISCARD, STATUS_ERROR, STATUS_FATAL } Status;
+typedef enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN } VariableType;
+typedef enum { CAUSALITY_PARAMETER, CAUSALITY_INPUT, CAUSALITY_OUTPUT } Causality;
+typedef enum { VARIABILITY_FIXED, VARIABILITY_TUNABLE, VARIABILITY_DISCRETE, VARIABILITY_CONTINUOUS } Variability;
+typedef enum { PHASE_INSTANTIATED, PHASE_INITIALIZATION, PHASE_STEPPING, PHASE_TERMINATED, PHASE_FAILED } Phase;
+
+typedef struct {
+    const char *name;
+    VariableType type;
+    Causality causality;
+    Variability variability;
+    int offset;  /* first element in the storage of its type */
+    int count;   /* number of elements (1 for a scalar) */
+    int options; /* for an Integer option: its number of codes (1 ... options); 0 otherwise */
+    const char *legend; /* for an Integer option: what its codes mean ("1 = milstein (...), 2 = em (...)") */
+} VariableInfo;
+
+extern const VariableInfo VARIABLES[NUMBER_OF_VARIABLES];
+extern const int FIRST_VR[NUMBER_OF_VARIABLES]; /* FMI 2.0: the value reference of each variable's first element */
+extern const double REAL_START[NUMBER_OF_REALS];
+extern const int INTEGER_START[NUMBER_OF_INTEGERS];
+extern const int BOOLEAN_START[NUMBER_OF_BOOLEANS];
+
+/* Everything an FMU state holds: restoring it is a copy. */
+typedef struct {
+    double time;
+    Phase phase;
+    double real[NUMBER_OF_REALS];
+    int integer[NUMBER_OF_INTEGERS];
+    int boolean[NUMBER_OF_BOOLEANS];
+    ModelState model;
+} Snapshot;
+
+typedef struct Instance Instance;
+typedef void (*LogFunction)(Instance *instance, Status status, const char *category, const char *message);
+
+struct Instance {
+    Snapshot s;
+    char name[256];
+    int logging_on;
+    LogFunction log;                 /* the FMI version's logger */
+    void *environment;               /* the host's environment pointer */
+    const void *host_callbacks;      /* FMI 2.0: the host's callback functions */
+    void (*host_logger)(void);       /* FMI 3.0: the host's logMessage callback */
+    char failure[1024];   /* why the instance failed (PHASE_FAILED) */
+};
+
+/* the model's variables, by the generated offsets of config.h */
+#define REAL(name) (instance->s.real + R_##name)
+#define INTEGER(name) (instance->s.integer[I_##name])
+#define BOOLEAN(name) (instance->s.boolean[B_##name])
+#define MODEL (&instance->s.model)
+
+void instance_init(Instance *instance, const char *name, int logging_on, LogFunction log, void *environment,
+                   const void *host_callbacks, void (*host_logger)(void));
+/* Log a message (printf-style). Errors, warnings and discards always reach the host; OK only with logging on. */
+void instance_log(Instance *instance, Status status, const char *format, ...);
+/* Log an error and return STATUS_ERROR; the instance then refuses to step until it is reset. */
+Status instance_fail(Instance *instance, const char *format, ...);
+
+Status instance_setup(Instance *instance, double start_time);
+Status instance_enter_initialization(Instance *instance);
+Status instance_exit_initialization(Instance *instance);
+Status instance_do_step(Instance *instance, double t, double h);
+Status instance_terminate(Instance *instance);
+Status instance_reset(Instance *instance);
+
+Status instance_get(Instance *instance, int variable, int element, VariableType type, double *value);
+Status instance_set(Instance *instance, int variable, int element, VariableType type, double value);
+
+/* FMU states: a header (this build's token) and a copy of the snapshot, so restoring is exact; the same bytes are
+   the serialized form. A state of another FMU or another build is refused. */
+size_t instance_state_size(void);
+Status instance_state_get(Instance *instance, void **state); /* allocates *state when it is NULL */
+Status instance_state_set(Instance *instance, const void *state);
+void instance_state_free(void **state);
+Status instance_state_serialize(Instance *instance, const void *state, unsigned char *bytes, size_t size);
+Status instance_state_deserialize(Instance *instance, const unsigned char *bytes, size_t size, void **state);
+
+/* implemented by each model */
+Status model_start(Instance *instance);                       /* leaving initialization: outputs at the start */
+Status model_step(Instance *instance, double t, double h);     /* from t to t + h */
+Status model_check(Instance *instance, int variable, int element, double value); /* refuse a parameter value */
+void model_after_set(Instance *instance, int variable, int element);
+Status model_before_get(Instance *instance);                  /* e.g. evaluate a direct feedthrough */
+
+#endif

@@ -1,0 +1,851 @@
+/* Generalized Lyapunov equations and Newton's method on H(P) = -eps I (see riccati.h). */
+#include "riccati.h"
+
+#include <float.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "linalg.h"
+
+#define AT(M, cols, i, j) ((M)[(size_t)(i) * (size_t)(cols) + (size_t)(j)])
+#define MAX_SWEEPS 40
+
+static double *matrix(size_t rows, size_t cols) { return (double *)calloc((rows * cols) > 0 ? rows * cols : 1, sizeof(double)); }
+
+/* -- generalized Lyapunov equations ------------------------------------------------------------ */
+
+/* Symmetric matrices in packed coordinates: the entries X_kl with k <= l, row by row, m(m+1)/2 of them. */
+static void pack(int m, const double *X, double *x) {
+    int k, l, c = 0;
+    for (k = 0; k < m; k++)
+        for (l = k; l < m; l++) x[c++] = AT(X, m, k, l);
+}
+
+static void unpack(int m, const double *x, double *X) {
+    int k, l, c = 0;
+    for (k = 0; k < m; k++)
+        for (l = k; l < m; l++, c++) AT(X, m, k, l) = AT(X, m, l, k) = x[c];
+}
+
+/* The packed matrix (p x p, p = m(m+1)/2) of X -> A'X + XA + w (N'XM + M'XN) on symmetric X. Equation (i, j),
+   unknown X_kl: A_ki d_jl + d_ik A_lj + w (N_ki M_lj + M_ki N_lj), plus the same with k and l swapped when k != l
+   (X_kl stands for X_lk too). With M = N and w = 1/2 it is the generalized Lyapunov operator A'X + XA + N'XN. */
+static void packed_operator(int m, const double *A, const double *N, const double *M, double w, double *op) {
+    int size = m * (m + 1) / 2, i, j, k, l, row = 0, column;
+    for (i = 0; i < m; i++)
+        for (j = i; j < m; j++, row++) {
+            column = 0;
+            for (k = 0; k < m; k++)
+                for (l = k; l < m; l++, column++) {
+                    double value = w * (AT(N, m, k, i) * AT(M, m, l, j) + AT(M, m, k, i) * AT(N, m, l, j));
+                    if (j == l) value += AT(A, m, k, i);
+                    if (i == k) value += AT(A, m, l, j);
+                    if (k != l) {
+                        value += w * (AT(N, m, l, i) * AT(M, m, k, j) + AT(M, m, l, i) * AT(N, m, k, j));
+                        if (j == k) value += AT(A, m, l, i);
+                        if (i == l) value += AT(A, m, k, j);
+                    }
+                    AT(op, size, row, column) = value;
+                }
+        }
+}
+
+/* The equation is symmetric, so it is solved in packed coordinates: m(m+1)/2 unknowns instead of m^2, eight
+   times less work for the dense solve. */
+static int kronecker_solve(int m, const double *A, const double *N, const double *Q, double *X) {
+    int size = m * (m + 1) / 2, i, status;
+    double *op = matrix((size_t)size, (size_t)size), *x = matrix((size_t)size, 1);
+    if (!op || !x) {
+        free(op);
+        free(x);
+        return LA_NO_MEMORY;
+    }
+    packed_operator(m, A, N, N, 0.5, op);
+    pack(m, Q, x);
+    for (i = 0; i < size; i++) x[i] = -x[i];
+    status = la_solve(size, op, x, 1);
+    if (status == LA_OK) unpack(m, x, X);
+    free(op);
+    free(x);
+    return status;
+}
+
+/* A'X + XA + C = 0 for A Hurwitz, by the matrix sign function (Roberts' iteration with determinant scaling). */
+static int lyapunov(int m, const double *A, const double *C, double *X) {
+    size_t size = (size_t)m * m;
+    double *F = matrix(size, 1), *G = matrix(size, 1), *Fi = matrix(size, 1), *work = matrix(size, 1);
+    double *LU = matrix(size, 1);
+    int *piv = (int *)calloc((size_t)m + 1, sizeof(int));
+    int iteration, i, status = LA_NO_MEMORY;
+    if (!F || !G || !Fi || !work || !LU || !piv) goto done;
+    for (i = 0; i < m; i++) { /* F = A' */
+        int j;
+        for (j = 0; j < m; j++) AT(F, m, i, j) = AT(A, m, j, i);
+    }
+    la_copy(m * m, C, G);
+    for (iteration = 0; iteration < 100; iteration++) {
+        double logdet = 0.0, scale, change = 0.0;
+        la_copy(m * m, F, LU);
+        if ((status = la_lu_factor(m, LU, piv)) != LA_OK) goto done;
+        for (i = 0; i < m; i++) logdet += log(fabs(AT(LU, m, i, i)));
+        scale = exp(logdet / m);
+        la_identity(m, Fi);
+        la_lu_solve(m, LU, piv, Fi, m);
+        /* G <- (G / c + c F^-1 G F^-T) / 2 ;  F <- (F / c + c F^-1) / 2 */
+        la_mul(m, m, m, Fi, G, work);
+        la_mul_nt(m, m, m, work, Fi, X);
+        for (i = 0; i < m * m; i++) G[i] = 0.5 * (G[i] / scale + scale * X[i]);
+        for (i = 0; i < m * m; i++) {
+            double next = 0.5 * (F[i] / scale + scale * Fi[i]);
+            change += fabs(next - F[i]);
+            F[i] = next;
+        }
+        if (!la_all_finite(m * m, G)) {
+            status = LA_SINGULAR;
+            goto done;
+        }
+        if (change <= 1e-14 * m) break;
+    }
+    for (i = 0; i < m * m; i++) X[i] = 0.5 * G[i];
+    la_symmetrize(m, X);
+    /* the sign of a Hurwitz matrix is -I; anything else means A was not Hurwitz */
+    for (i = 0; i < m * m; i++)
+        if (fabs(F[i] + (i % (m + 1) == 0 ? 1.0 : 0.0)) > 1e-8) {
+            status = LA_DOMAIN;
+            goto done;
+        }
+    status = LA_OK;
+done:
+    free(F);
+    free(G);
+    free(Fi);
+    free(work);
+    free(LU);
+    free(piv);
+    return status;
+}
+
+/* X <- lyap(A, Q + N'XN) until it settles; a dense solve takes over when the sweeps contract slowly. */
+static int sweeps(int m, const double *A, const double *N, const double *Q, double *X) {
+    size_t size = (size_t)m * m;
+    double *C = matrix(size, 1), *Y = matrix(size, 1), previous = -1.0;
+    int sweep, i, status = LA_NO_MEMORY;
+    if (!C || !Y) goto done;
+    if ((status = lyapunov(m, A, Q, X)) != LA_OK) goto done;
+    for (sweep = 0; sweep < MAX_SWEEPS; sweep++) {
+        double step = 0.0, goal;
+        la_congruence(m, m, N, X, C);
+        for (i = 0; i < m * m; i++) C[i] += Q[i];
+        if ((status = lyapunov(m, A, C, Y)) != LA_OK) goto done;
+        for (i = 0; i < m * m; i++) {
+            if (fabs(Y[i] - X[i]) > step) step = fabs(Y[i] - X[i]);
+            X[i] = Y[i];
+        }
+        goal = 1e-13 * fmax(1.0, la_norm_max(m * m, X));
+        if (step <= goal) {
+            status = LA_OK;
+            goto done;
+        }
+        if (!isfinite(step)) break;
+        if (previous > 0.0) {
+            double ratio = step / previous;
+            if (ratio >= 1.0 || log(goal / step) / log(ratio) > MAX_SWEEPS) break;
+        }
+        previous = step;
+    }
+    status = kronecker_solve(m, A, N, Q, X);
+done:
+    free(C);
+    free(Y);
+    return status;
+}
+
+int gl_solve(int m, const double *A, const double *N, const double *Q, double *X, int kronecker) {
+    int status;
+    if (kronecker < 0) kronecker = m <= KRONECKER_LIMIT;
+    status = kronecker ? kronecker_solve(m, A, N, Q, X) : sweeps(m, A, N, Q, X);
+    if (status == LA_OK && !la_all_finite(m * m, X)) status = LA_NOT_CONVERGED;
+    if (status == LA_OK) la_symmetrize(m, X);
+    return status;
+}
+
+int mean_square_stable(int m, const double *A, const double *N) {
+    double *I = matrix((size_t)m, (size_t)m), *X = matrix((size_t)m, (size_t)m);
+    int stable = 0;
+    if (I && X) {
+        la_identity(m, I);
+        stable = gl_solve(m, A, N, I, X, -1) == LA_OK && la_cholesky(m, X) == LA_OK;
+    }
+    free(I);
+    free(X);
+    return stable;
+}
+
+/* -- the parts of H(P) ------------------------------------------------------------------------- */
+
+void ric_M(const Inequality *h, const double *P, double rho, double *M) {
+    int i;
+    la_congruence(h->m, h->nv, h->B2, P, M);
+    for (i = 0; i < h->nv * h->nv; i++) M[i] = -M[i];
+    for (i = 0; i < h->nv; i++) AT(M, h->nv, i, i) += rho * rho;
+}
+
+/* S = P B1 + A1' P B2 (m x nv) */
+static void coupling(const Inequality *h, const double *P, double *S) {
+    int m = h->m, nv = h->nv, i;
+    double *PB2 = matrix((size_t)m, (size_t)nv), *work = matrix((size_t)m, (size_t)nv);
+    if (!PB2 || !work) goto done;
+    la_mul(m, m, nv, P, h->B1, S);
+    la_mul(m, m, nv, P, h->B2, PB2);
+    la_mul_tn(m, m, nv, h->A1, PB2, work);
+    for (i = 0; i < m * nv; i++) S[i] += work[i];
+done:
+    free(PB2);
+    free(work);
+}
+
+int ric_control_gain(const Inequality *h, const double *P, double *K) {
+    int i;
+    if (h->nu == 0) return LA_OK;
+    la_mul_tn(h->nu, h->m, h->m, h->B, P, K); /* B'P */
+    i = la_solve(h->nu, h->R, K, h->m);
+    if (i != LA_OK) return i;
+    for (i = 0; i < h->nu * h->m; i++) K[i] = -K[i];
+    return LA_OK;
+}
+
+int ric_disturbance_gain(const Inequality *h, const double *P, double rho, double *L) {
+    int m = h->m, nv = h->nv, i, j, status;
+    double *M = matrix((size_t)nv, (size_t)nv), *S = matrix((size_t)m, (size_t)nv);
+    status = LA_NO_MEMORY;
+    if (M && S) {
+        ric_M(h, P, rho, M);
+        coupling(h, P, S);
+        for (i = 0; i < nv; i++)
+            for (j = 0; j < m; j++) AT(L, m, i, j) = AT(S, nv, j, i);
+        status = la_solve(nv, M, L, m);
+    }
+    free(M);
+    free(S);
+    return status;
+}
+
+int ric_terms(const Inequality *h, const double *P, double rho, double *terms) {
+    int m = h->m, nv = h->nv, nu = h->nu, i, status = LA_NO_MEMORY;
+    size_t size = (size_t)m * m;
+    double *drift = terms, *diffusion = terms + size, *Q = terms + 2 * size, *control = terms + 3 * size;
+    double *worst = terms + 4 * size, *S = matrix((size_t)m, (size_t)nv), *L = matrix((size_t)nv, (size_t)m);
+    double *K = matrix((size_t)(nu ? nu : 1), (size_t)m), *BtP = matrix((size_t)(nu ? nu : 1), (size_t)m);
+    if (!S || !L || !K || !BtP) goto done;
+    la_mul_tn(m, m, m, h->A, P, drift); /* A'P, then + PA */
+    {
+        double *PA = matrix(size, 1);
+        if (!PA) goto done;
+        la_mul(m, m, m, P, h->A, PA);
+        for (i = 0; i < m * m; i++) drift[i] += PA[i];
+        free(PA);
+    }
+    la_congruence(m, m, h->A1, P, diffusion);
+    la_copy(m * m, h->Q, Q);
+    memset(control, 0, sizeof(double) * size);
+    if (nu) {
+        la_mul_tn(nu, m, m, h->B, P, BtP);
+        la_copy(nu * m, BtP, K);
+        if ((status = la_solve(nu, h->R, K, m)) != LA_OK) goto done; /* R^-1 B'P */
+        la_mul_tn(m, nu, m, BtP, K, control);                        /* P B R^-1 B' P */
+        for (i = 0; i < m * m; i++) control[i] = -control[i];
+    }
+    coupling(h, P, S);
+    if ((status = ric_disturbance_gain(h, P, rho, L)) != LA_OK) goto done; /* M^-1 S' */
+    la_mul(m, nv, m, S, L, worst);
+    status = LA_OK;
+done:
+    free(S);
+    free(L);
+    free(K);
+    free(BtP);
+    return status;
+}
+
+int ric_closed_loop(const Inequality *h, const double *P, double rho, double *A_closed, double *A1_closed) {
+    int m = h->m, nu = h->nu, nv = h->nv, i, status = LA_NO_MEMORY;
+    double *K = matrix((size_t)(nu ? nu : 1), (size_t)m), *L = matrix((size_t)nv, (size_t)m);
+    double *work = matrix((size_t)m, (size_t)m);
+    if (!K || !L || !work) goto done;
+    la_copy(m * m, h->A, A_closed);
+    la_copy(m * m, h->A1, A1_closed);
+    if (nu) {
+        if ((status = ric_control_gain(h, P, K)) != LA_OK) goto done;
+        la_mul(m, nu, m, h->B, K, work);
+        for (i = 0; i < m * m; i++) A_closed[i] += work[i];
+    }
+    if ((status = ric_disturbance_gain(h, P, rho, L)) != LA_OK) goto done;
+    la_mul(m, nv, m, h->B1, L, work);
+    for (i = 0; i < m * m; i++) A_closed[i] += work[i];
+    la_mul(m, nv, m, h->B2, L, work);
+    for (i = 0; i < m * m; i++) A1_closed[i] += work[i];
+    status = LA_OK;
+done:
+    free(K);
+    free(L);
+    free(work);
+    return status;
+}
+
+static double norm_2_symmetric(int m, const double *A) {
+    double *w = matrix((size_t)m, 1), value = 0.0;
+    int i;
+    if (w && la_sym_eig(m, A, w, NULL) == LA_OK)
+        for (i = 0; i < m; i++) value = fmax(value, fabs(w[i]));
+    free(w);
+    return value;
+}
+
+static double min_eig(int m, const double *A) {
+    double *w = matrix((size_t)m, 1), value = -INFINITY;
+    if (w && la_sym_eig(m, A, w, NULL) == LA_OK) value = w[0];
+    free(w);
+    return value;
+}
+
+static double absolute_margin(const Inequality *h, double margin) {
+    return margin * fmax(norm_2_symmetric(h->m, h->Q), DBL_MIN);
+}
+
+/* -- the disturbance-free start ---------------------------------------------------------------- */
+
+/* Kleinman's iteration on the stochastic LQ equation A'P + PA + A1'PA1 + Q - PBR^-1B'P = 0 from a gain K that
+   makes (A + BK, A1) mean-square stable; A may carry a discount (shift). */
+static int kleinman(const Inequality *h, const double *Q, double shift, double *K, double *P) {
+    int m = h->m, nu = h->nu, iteration, i, status = LA_NO_MEMORY;
+    size_t size = (size_t)m * m;
+    double *Ac = matrix(size, 1), *Qc = matrix(size, 1), *work = matrix(size, 1), *previous = matrix(size, 1);
+    if (!Ac || !Qc || !work || !previous) goto done;
+    for (iteration = 0; iteration < 200; iteration++) {
+        double change = 0.0;
+        la_mul(m, nu, m, h->B, K, Ac);
+        for (i = 0; i < m * m; i++) Ac[i] += h->A[i] - (i % (m + 1) == 0 ? shift : 0.0);
+        la_congruence(nu, m, K, h->R, Qc);
+        for (i = 0; i < m * m; i++) Qc[i] += Q[i];
+        la_copy(m * m, P, previous);
+        if ((status = gl_solve(m, Ac, h->A1, Qc, P, -1)) != LA_OK) goto done;
+        if ((status = ric_control_gain(h, P, K)) != LA_OK) goto done;
+        for (i = 0; i < m * m; i++) change = fmax(change, fabs(P[i] - previous[i]));
+        if (iteration > 0 && change <= 1e-13 * fmax(1.0, la_norm_max(m * m, P))) {
+            status = LA_OK;
+            goto done;
+        }
+    }
+    status = LA_NOT_CONVERGED;
+done:
+    free(Ac);
+    free(Qc);
+    free(work);
+    free(previous);
+    return status;
+}
+
+static int shifted_stable(const Inequality *h, const double *K, double shift) {
+    int m = h->m, i, stable;
+    double *Ac = matrix((size_t)m, (size_t)m);
+    if (!Ac) return 0;
+    la_mul(m, h->nu, m, h->B, K, Ac);
+    for (i = 0; i < m * m; i++) Ac[i] += h->A[i] - (i % (m + 1) == 0 ? shift : 0.0);
+    stable = mean_square_stable(m, Ac, h->A1);
+    free(Ac);
+    return stable;
+}
+
+/* The stabilising solution of the disturbance-free (rho = infinity) equation with Q + eps I, reached by a
+   discount homotopy: K = 0 stabilises a heavily discounted system, and each solution stabilises a smaller
+   discount. */
+int ric_lq_start(const Inequality *h, double margin, double *P) {
+    int m = h->m, i, status = LA_NO_MEMORY, tries;
+    double *Q = matrix((size_t)m, (size_t)m), *K = matrix((size_t)h->nu, (size_t)m), shift = 1.0;
+    if (!Q || !K) goto done;
+    la_copy(m * m, h->Q, Q);
+    for (i = 0; i < m; i++) AT(Q, m, i, i) += absolute_margin(h, margin);
+    for (tries = 0; tries < 200 && !shifted_stable(h, K, shift); tries++) shift *= 2;
+    if (tries == 200) {
+        status = RIC_FAILED;
+        goto done;
+    }
+    memset(P, 0, sizeof(double) * (size_t)m * m);
+    for (tries = 0; tries < 400; tries++) {
+        double next;
+        if ((status = kleinman(h, Q, shift, K, P)) != LA_OK) goto done;
+        if (shift == 0.0) break;
+        next = shift < 1e-3 ? 0.0 : shift / 4;
+        while (!shifted_stable(h, K, next)) {
+            next = (next + shift) / 2;
+            if (shift - next <= 1e-12 * shift) {
+                status = RIC_FAILED; /* not stabilisable: the discount cannot be lowered */
+                goto done;
+            }
+        }
+        shift = next;
+    }
+    status = shift == 0.0 ? LA_OK : RIC_FAILED;
+done:
+    free(Q);
+    free(K);
+    return status == LA_OK ? RIC_OK : RIC_FAILED;
+}
+
+/* -- Newton's method --------------------------------------------------------------------------- */
+
+static const char *lyapunov_failure(int status) {
+    if (status == LA_DOMAIN) return "A is not Hurwitz";
+    return status == LA_NOT_CONVERGED ? "the solution is not finite" : "the generalized Lyapunov operator is singular";
+}
+
+#define FAILED(...) (snprintf(result->reason, sizeof result->reason, __VA_ARGS__), RIC_FAILED)
+
+static int newton(const Inequality *h, double rho, double *P, double margin, double tol, int max_iterations,
+                  RiccatiResult *result) {
+    int m = h->m, nu = h->nu, nv = h->nv, iteration, i, rising = 0, status = RIC_NO_MEMORY;
+    size_t size = (size_t)m * m;
+    double epsilon = absolute_margin(h, margin), residual = INFINITY, scale = 1.0;
+    double *M = matrix((size_t)nv, (size_t)nv), *K = matrix((size_t)(nu ? nu : 1), (size_t)m);
+    double *L = matrix((size_t)nv, (size_t)m), *Ac = matrix(size, 1), *A1c = matrix(size, 1), *Qc = matrix(size, 1);
+    double *work = matrix(size, 1), *terms = matrix(5 * size, 1);
+    if (!M || !K || !L || !Ac || !A1c || !Qc || !work || !terms) goto done;
+    for (iteration = 1; iteration <= max_iterations; iteration++) {
+        double largest, new_residual;
+        int t, solved;
+        ric_M(h, P, rho, M);
+        if (min_eig(nv, M) <= 0.0) {
+            status = FAILED("M(P) = ρ²I − B2'PB2 lost positive definiteness at ρ = %.6g", rho);
+            goto done;
+        }
+        if (ric_control_gain(h, P, K) != LA_OK || ric_disturbance_gain(h, P, rho, L) != LA_OK ||
+            ric_closed_loop(h, P, rho, Ac, A1c) != LA_OK) {
+            status = FAILED("M(P) became singular at ρ = %.6g", rho);
+            goto done;
+        }
+        la_copy(m * m, h->Q, Qc);
+        for (i = 0; i < m; i++) AT(Qc, m, i, i) += epsilon;
+        if (nu) {
+            la_congruence(nu, m, K, h->R, work);
+            for (i = 0; i < m * m; i++) Qc[i] += work[i];
+        }
+        la_mul_tn(m, nv, m, L, L, work);
+        for (i = 0; i < m * m; i++) Qc[i] -= rho * rho * work[i];
+        if ((solved = gl_solve(m, Ac, A1c, Qc, P, -1)) != LA_OK) {
+            status = FAILED("Newton step failed at ρ = %.6g: %s", rho, lyapunov_failure(solved));
+            goto done;
+        }
+        if (ric_terms(h, P, rho, terms) != LA_OK) {
+            status = FAILED("M(P) became singular at ρ = %.6g", rho);
+            goto done;
+        }
+        largest = 0.0;
+        for (t = 0; t < 5; t++) largest = fmax(largest, la_norm_max(m * m, terms + t * size));
+        scale = largest + epsilon;
+        for (i = 0; i < m * m; i++) work[i] = terms[i] + terms[size + i] + terms[2 * size + i] + terms[3 * size + i]
+                                            + terms[4 * size + i] + (i % (m + 1) == 0 ? epsilon : 0.0);
+        new_residual = la_norm_max(m * m, work) / scale;
+        if (!isfinite(new_residual) || scale > 1e12) {
+            status = FAILED("Newton iterates diverge at ρ = %.6g", rho);
+            goto done;
+        }
+        rising = new_residual >= residual ? rising + 1 : 0;
+        residual = new_residual;
+        if (residual <= tol) break;
+        if (rising >= 4) {
+            status = FAILED("Newton's method does not converge at ρ = %.6g", rho);
+            goto done;
+        }
+    }
+    if (iteration > max_iterations) {
+        status = FAILED("no convergence in %d Newton steps at ρ = %.6g", max_iterations, rho);
+        goto done;
+    }
+    la_symmetrize(m, P);
+    ric_M(h, P, rho, M);
+    if (min_eig(nv, M) <= 0.0 || min_eig(m, P) < -tol * scale) {
+        status = FAILED("the Riccati solution at ρ = %.6g is not admissible", rho);
+        goto done;
+    }
+    if (ric_closed_loop(h, P, rho, Ac, A1c) != LA_OK || !mean_square_stable(m, Ac, A1c)) {
+        status = FAILED("the Riccati solution at ρ = %.6g is not stabilising", rho);
+        goto done;
+    }
+    result->rho = rho;
+    result->margin = epsilon;
+    result->iterations = iteration;
+    result->residual = residual;
+    status = RIC_OK;
+done:
+    free(M);
+    free(K);
+    free(L);
+    free(Ac);
+    free(A1c);
+    free(Qc);
+    free(work);
+    free(terms);
+    return status;
+}
+
+int ric_solve(const Inequality *h, double rho, const double *start, double margin, double tol, int max_iterations,
+              double *P, RiccatiResult *result) {
+    int m = h->m;
+    if (start) {
+        la_copy(m * m, start, P);
+        return newton(h, rho, P, margin, tol, max_iterations, result);
+    }
+    if (mean_square_stable(m, h->A, h->A1)) {
+        memset(P, 0, sizeof(double) * (size_t)m * m);
+        if (newton(h, rho, P, margin, tol, max_iterations, result) == RIC_OK) return RIC_OK;
+        if (h->nu == 0) return RIC_FAILED;
+    } else if (h->nu == 0) {
+        return RIC_FAILED; /* no control player and an unstable closed loop */
+    }
+    /* K = 0 was the start and failed, or the open loop is unstable: start from the disturbance-free solution */
+    if (ric_lq_start(h, margin, P) != RIC_OK) return RIC_FAILED;
+    return newton(h, rho, P, margin, tol, max_iterations, result);
+}
+
+static double lower_bound(const Inequality *h, const double *P) {
+    int nv = h->nv, i;
+    double *G = matrix((size_t)nv, (size_t)nv), *w = matrix((size_t)nv, 1), largest = 0.0;
+    if (G && w) {
+        la_congruence(h->m, nv, h->B2, P, G);
+        if (la_sym_eig(nv, G, w, NULL) == LA_OK)
+            for (i = 0; i < nv; i++) largest = fmax(largest, w[i]);
+    }
+    free(G);
+    free(w);
+    return sqrt(largest);
+}
+
+int ric_min_rho(const Inequality *h, double rho_start, double rtol, double margin, double low_guess, double *rho_min,
+                double *P, RiccatiResult *result) {
+    int m = h->m, tries, found = 0;
+    double high = rho_start, low, *trial = matrix((size_t)m, (size_t)m);
+    RiccatiResult attempt;
+    if (!trial) return RIC_NO_MEMORY;
+    for (tries = 0; tries < 60; tries++) {
+        if (ric_solve(h, high, NULL, margin, 1e-11, 60, P, result) == RIC_OK) {
+            found = 1;
+            break;
+        }
+        high *= 2;
+    }
+    if (!found) {
+        free(trial);
+        return RIC_FAILED;
+    }
+    low = lower_bound(h, P);
+    if (low_guess > 0.0 && low < low_guess && low_guess < high) {
+        if (ric_solve(h, low_guess, P, margin, 1e-11, BISECTION_STEPS, trial, &attempt) == RIC_OK) {
+            la_copy(m * m, trial, P);
+            *result = attempt;
+            high = low_guess;
+        } else {
+            low = low_guess;
+        }
+    }
+    while (high - low > rtol * high && high > 1e-12 * rho_start) {
+        double middle = (low + high) / 2;
+        if (ric_solve(h, middle, P, margin, 1e-11, BISECTION_STEPS, trial, &attempt) == RIC_OK) {
+            la_copy(m * m, trial, P);
+            *result = attempt;
+            high = middle;
+            low = fmax(low, lower_bound(h, P));
+        } else {
+            low = middle;
+        }
+    }
+    *rho_min = high;
+    free(trial);
+    return RIC_OK;
+}
+
+int ric_boundary_covariance(const Inequality *h, const double *P, double rho, double *S) {
+    int m = h->m, iteration, i, status = RIC_NO_MEMORY;
+    size_t size = (size_t)m * m;
+    double *Ac = matrix(size, 1), *A1c = matrix(size, 1), *At = matrix(size, 1), *A1t = matrix(size, 1);
+    double *next = matrix(size, 1);
+    if (!Ac || !A1c || !At || !A1t || !next) goto done;
+    status = RIC_FAILED;
+    if (ric_closed_loop(h, P, rho, Ac, A1c) != LA_OK) goto done;
+    for (i = 0; i < m; i++) {
+        int j;
+        for (j = 0; j < m; j++) AT(At, m, i, j) = AT(Ac, m, j, i), AT(A1t, m, i, j) = AT(A1c, m, j, i);
+    }
+    la_identity(m, S);
+    for (i = 0; i < m * m; i++) S[i] /= m;
+    for (iteration = 0; iteration < 8; iteration++) { /* inverse iteration on the adjoint operator */
+        double trace = 0.0;
+        if (gl_solve(m, At, A1t, S, next, m <= COVARIANCE_KRONECKER_LIMIT) != LA_OK) goto done;
+        for (i = 0; i < m; i++) trace += AT(next, m, i, i);
+        for (i = 0; i < m * m; i++) S[i] = next[i] / trace;
+    }
+    la_symmetrize(m, S);
+    status = RIC_OK;
+done:
+    free(Ac);
+    free(A1c);
+    free(At);
+    free(A1t);
+    free(next);
+    return status;
+}
+
+/* -- the fold of the bounded-real branch -------------------------------------------------------- */
+
+/* M = gamma I - B2'PB2, L = M^-1 S', Ac = A + B1 L, A1c = A1 + B2 L at gamma = rho^2 (no control player). */
+static int closed_loop_at(const Inequality *h, const double *P, double gamma, double *M, double *L, double *Ac,
+                          double *A1c) {
+    int m = h->m, nv = h->nv, i, j, status;
+    double *S = matrix((size_t)m, (size_t)nv), *work = matrix((size_t)m, (size_t)m);
+    status = LA_NO_MEMORY;
+    if (!S || !work) goto done;
+    la_congruence(m, nv, h->B2, P, M);
+    for (i = 0; i < nv * nv; i++) M[i] = -M[i];
+    for (i = 0; i < nv; i++) AT(M, nv, i, i) += gamma;
+    coupling(h, P, S);
+    for (i = 0; i < nv; i++)
+        for (j = 0; j < m; j++) AT(L, m, i, j) = AT(S, nv, j, i);
+    if ((status = la_solve(nv, M, L, m)) != LA_OK) goto done;
+    la_mul(m, nv, m, h->B1, L, work);
+    for (i = 0; i < m * m; i++) Ac[i] = h->A[i] + work[i];
+    la_mul(m, nv, m, h->B2, L, work);
+    for (i = 0; i < m * m; i++) A1c[i] = h->A1[i] + work[i];
+done:
+    free(S);
+    free(work);
+    return status;
+}
+
+/* Scratch for the fold: the closed loop at (P, gamma) and the packed operators. */
+typedef struct {
+    int m, nv, p;
+    double *M, *M_factor, *L, *Ac, *A1c, *J, *x, *X, *work, *L_phi, *B2_phi, *product, *E, *F, *jacobian, *rhs;
+    int *piv;
+} FoldWork;
+
+static void free_fold_work(FoldWork *w) {
+    free(w->M), free(w->M_factor), free(w->L), free(w->Ac), free(w->A1c), free(w->J), free(w->x), free(w->X);
+    free(w->work), free(w->L_phi), free(w->B2_phi), free(w->product), free(w->E), free(w->F), free(w->jacobian);
+    free(w->rhs), free(w->piv);
+}
+
+static int fold_work(const Inequality *h, FoldWork *w) {
+    size_t m = (size_t)h->m, nv = (size_t)h->nv, p = m * (m + 1) / 2, n = 2 * p + 1;
+    w->m = h->m, w->nv = h->nv, w->p = (int)p;
+    w->M = matrix(nv, nv), w->L = matrix(nv, m), w->Ac = matrix(m, m), w->A1c = matrix(m, m), w->J = matrix(p, p);
+    w->x = matrix(p, 1), w->X = matrix(m, m), w->work = matrix(m, m), w->L_phi = matrix(nv, m);
+    w->B2_phi = matrix(nv, m), w->product = matrix(nv, m), w->M_factor = matrix(nv, nv);
+    w->E = matrix(m, m), w->F = matrix(m, m), w->jacobian = matrix(n, n), w->rhs = matrix(n, 1);
+    w->piv = (int *)calloc(n, sizeof(int));
+    return w->M && w->M_factor && w->L && w->Ac && w->A1c && w->J && w->x && w->X && w->work && w->L_phi &&
+           w->B2_phi && w->product && w->E && w->F && w->jacobian && w->rhs && w->piv;
+}
+
+/* The eigenvector of the closed-loop operator nearest 0, by inverse iteration from I: near the fold the rightmost
+   eigenvalue is O(sqrt(rho - rho*)) and the others O(1), so a few sweeps start Newton's method well. */
+static int null_direction(const Inequality *h, const double *P, double gamma, FoldWork *w, double *phi) {
+    int m = h->m, p = w->p, sweep, i;
+    if (closed_loop_at(h, P, gamma, w->M, w->L, w->Ac, w->A1c) != LA_OK) return LA_SINGULAR;
+    packed_operator(m, w->Ac, w->A1c, w->A1c, 0.5, w->J);
+    if (la_lu_factor(p, w->J, w->piv) != LA_OK) return LA_SINGULAR;
+    la_identity(m, w->X);
+    pack(m, w->X, w->x);
+    for (sweep = 0; sweep < 4; sweep++) {
+        double largest;
+        la_lu_solve(p, w->J, w->piv, w->x, 1);
+        largest = la_norm_max(p, w->x);
+        if (!(largest > 0.0) || !isfinite(largest)) return LA_SINGULAR;
+        for (i = 0; i < p; i++) w->x[i] /= largest;
+    }
+    unpack(m, w->x, phi);
+    return LA_OK;
+}
+
+/* The fold at (P, gamma) if it ends the stabilising branch: M(P) > 0 and J - delta maps some X > 0 to -I (the
+   operator is resolvent-positive, so its rightmost eigenvalue, 0 by the null vector, is the only one that is not
+   stable). S receives the left null vector (trace 1), by inverse iteration on the same factors. */
+static int accept_fold(const Inequality *h, const double *P, double gamma, FoldWork *w, double *S) {
+    int m = h->m, p = w->p, nv = h->nv, i, sweep;
+    double shift, trace = 0.0;
+    if (!(isfinite(gamma) && gamma > 0.0) || !la_all_finite(m * m, P)) return 0;
+    if (closed_loop_at(h, P, gamma, w->M, w->L, w->Ac, w->A1c) != LA_OK) return 0;
+    la_copy(nv * nv, w->M, w->M_factor);
+    if (la_cholesky(nv, w->M_factor) != LA_OK) return 0;
+    packed_operator(m, w->Ac, w->A1c, w->A1c, 0.5, w->J);
+    shift = 1e-8 * la_norm_max(p * p, w->J);
+    for (i = 0; i < p; i++) AT(w->J, p, i, i) -= shift;
+    if (la_lu_factor(p, w->J, w->piv) != LA_OK) return 0;
+    la_identity(m, w->X);
+    pack(m, w->X, w->x);
+    for (i = 0; i < p; i++) w->x[i] = -w->x[i];
+    la_lu_solve(p, w->J, w->piv, w->x, 1);
+    unpack(m, w->x, w->X);
+    if (la_cholesky(m, w->X) != LA_OK) return 0;
+    la_identity(m, w->X); /* y = weights * pack(I): the packed form of the Frobenius pairing with I */
+    pack(m, w->X, w->x);
+    for (sweep = 0; sweep < 3; sweep++) {
+        double largest;
+        la_lu_solve_transposed(p, w->J, w->piv, w->x);
+        largest = la_norm_max(p, w->x);
+        if (!(largest > 0.0) || !isfinite(largest)) return 0;
+        for (i = 0; i < p; i++) w->x[i] /= largest;
+    }
+    {
+        int k, l, c = 0; /* S = unpack(y / weights) */
+        for (k = 0; k < m; k++)
+            for (l = k; l < m; l++, c++) w->x[c] /= k == l ? 1.0 : 2.0;
+    }
+    unpack(m, w->x, S);
+    for (i = 0; i < m; i++) trace += AT(S, m, i, i);
+    if (!(trace != 0.0) || !isfinite(trace)) return 0;
+    for (i = 0; i < m * m; i++) S[i] /= trace;
+    return 1;
+}
+
+/* Newton's method on the Moore-Spence system F(P, gamma) = 0, J(P, gamma) phi = 0, <phi0, phi> = 1 from (P, gamma,
+   phi), in place; the number of steps when it ends on the stabilising fold, 0 otherwise. */
+static int fold_newton(const Inequality *h, double epsilon, double *P, double *gamma, double *phi, FoldWork *w,
+                       double *S) {
+    int m = h->m, nv = h->nv, p = w->p, n = 2 * p + 1, step, i, j, k, l, c;
+    double *normal = matrix((size_t)p, 1), *x_phi = matrix((size_t)p, 1), *F = matrix((size_t)m, (size_t)m);
+    double *Sc = matrix((size_t)m, (size_t)nv), *packed = matrix((size_t)p, 1), norm2 = 0.0;
+    int result = 0, converged = 0;
+    if (!normal || !x_phi || !F || !Sc || !packed) goto done;
+    pack(m, phi, x_phi);
+    c = 0;
+    for (k = 0; k < m; k++)
+        for (l = k; l < m; l++, c++) normal[c] = (k == l ? 1.0 : 2.0) * x_phi[c], norm2 += normal[c] * x_phi[c];
+    if (!(norm2 > 0.0)) goto done;
+    for (i = 0; i < p; i++) normal[i] /= norm2;
+    for (step = 1; step <= FOLD_STEPS && !converged; step++) {
+        double largest_change = 0.0, largest_P = 1.0;
+        if (closed_loop_at(h, P, *gamma, w->M, w->L, w->Ac, w->A1c) != LA_OK) goto done;
+        /* F = A'P + PA + A1'PA1 + Q + eps I + S L */
+        la_mul_tn(m, m, m, h->A, P, F);
+        la_mul(m, m, m, P, h->A, w->work);
+        for (i = 0; i < m * m; i++) F[i] += w->work[i];
+        la_congruence(m, m, h->A1, P, w->work);
+        for (i = 0; i < m * m; i++) F[i] += w->work[i] + h->Q[i];
+        for (i = 0; i < m; i++) AT(F, m, i, i) += epsilon;
+        coupling(h, P, Sc);
+        la_mul(m, nv, m, Sc, w->L, w->work);
+        for (i = 0; i < m * m; i++) F[i] += w->work[i];
+        la_symmetrize(m, F);
+        packed_operator(m, w->Ac, w->A1c, w->A1c, 0.5, w->J);
+        /* L_phi = M^-1 (B1'phi + B2'phi A1c) */
+        la_mul_tn(nv, m, m, h->B1, phi, w->L_phi);
+        la_mul_tn(nv, m, m, h->B2, phi, w->B2_phi);
+        la_mul(nv, m, m, w->B2_phi, w->A1c, w->product);
+        for (i = 0; i < nv * m; i++) w->L_phi[i] += w->product[i];
+        if (la_solve(nv, w->M, w->L_phi, m) != LA_OK) goto done;
+        la_mul(m, nv, m, h->B1, w->L_phi, w->E);     /* E = B1 L_phi */
+        la_mul(m, nv, m, h->B2, w->L_phi, w->F);     /* F = B2 L_phi */
+        memset(w->jacobian, 0, sizeof(double) * (size_t)n * n);
+        for (i = 0; i < p; i++)
+            for (j = 0; j < p; j++) AT(w->jacobian, n, i, j) = AT(w->jacobian, n, p + i, p + 1 + j) = AT(w->J, p, i, j);
+        packed_operator(m, w->E, w->F, w->A1c, 1.0, w->J); /* D_P(J phi), reusing J's storage */
+        for (i = 0; i < p; i++)
+            for (j = 0; j < p; j++) AT(w->jacobian, n, p + i, j) = AT(w->J, p, i, j);
+        la_mul_tn(m, nv, m, w->L, w->L, w->work);          /* D_gamma F = -L'L */
+        pack(m, w->work, packed);
+        for (i = 0; i < p; i++) AT(w->jacobian, n, i, p) = -packed[i];
+        la_mul_tn(m, nv, m, w->L_phi, w->L, w->work);      /* D_gamma (J phi) = -(L_phi'L + L'L_phi) */
+        for (i = 0; i < m; i++)
+            for (j = i; j < m; j++) {
+                double sum = AT(w->work, m, i, j) + AT(w->work, m, j, i);
+                AT(w->work, m, i, j) = AT(w->work, m, j, i) = sum;
+            }
+        pack(m, w->work, packed);
+        for (i = 0; i < p; i++) AT(w->jacobian, n, p + i, p) = -packed[i];
+        for (j = 0; j < p; j++) AT(w->jacobian, n, 2 * p, p + 1 + j) = normal[j];
+        /* right-hand side: -(F, J phi, <normal, phi> - 1), with J phi from the block just copied */
+        pack(m, F, packed);
+        for (i = 0; i < p; i++) {
+            double image = 0.0;
+            for (j = 0; j < p; j++) image += AT(w->jacobian, n, p + i, p + 1 + j) * x_phi[j];
+            w->rhs[i] = -packed[i];
+            w->rhs[p + i] = -image;
+        }
+        w->rhs[2 * p] = 1.0;
+        for (j = 0; j < p; j++) w->rhs[2 * p] -= normal[j] * x_phi[j];
+        if (la_solve(n, w->jacobian, w->rhs, 1) != LA_OK || !la_all_finite(n, w->rhs)) goto done;
+        unpack(m, w->rhs, w->work);
+        for (i = 0; i < m * m; i++) {
+            P[i] += w->work[i];
+            largest_change = fmax(largest_change, fabs(w->work[i]));
+            largest_P = fmax(largest_P, fabs(P[i]));
+        }
+        *gamma += w->rhs[p];
+        for (i = 0; i < p; i++) x_phi[i] += w->rhs[p + 1 + i];
+        unpack(m, x_phi, phi);
+        converged = fabs(w->rhs[p]) <= 1e-14 * fabs(*gamma) && largest_change <= 1e-12 * largest_P;
+    }
+    if (converged && accept_fold(h, P, *gamma, w, S)) result = step - 1;
+done:
+    free(normal);
+    free(x_phi);
+    free(F);
+    free(Sc);
+    free(packed);
+    return result;
+}
+
+int ric_find_fold(const Inequality *h, double rho_start, double margin, int warm, double *P, double *phi, double *S,
+                  double *L, FoldResult *result) {
+    int m = h->m, steps = 0, status = RIC_NO_MEMORY;
+    double epsilon = absolute_margin(h, margin), gamma, rho;
+    double *P_start = NULL, *phi_start = NULL;
+    RiccatiResult solution;
+    FoldWork w;
+    memset(&w, 0, sizeof w);
+    if (h->nu != 0) return RIC_FAILED; /* bounded-real inequalities only */
+    if (m <= FOLD_LIMIT) {
+        P_start = matrix((size_t)m, (size_t)m), phi_start = matrix((size_t)m, (size_t)m);
+        if (!P_start || !phi_start || !fold_work(h, &w)) goto done;
+        if (warm && result->has_phi) {
+            la_copy(m * m, P, P_start);
+            la_copy(m * m, phi, phi_start);
+            gamma = result->rho * result->rho;
+            if ((steps = fold_newton(h, epsilon, P_start, &gamma, phi_start, &w, S)) > 0) goto found;
+            rho_start = result->rho * 1.01;
+        }
+        if (ric_min_rho(h, rho_start, FOLD_START_RTOL, margin, -1.0, &rho, P_start, &solution) != RIC_OK) {
+            status = RIC_FAILED;
+            goto done;
+        }
+        gamma = rho * rho;
+        if (null_direction(h, P_start, gamma, &w, phi_start) == LA_OK &&
+            (steps = fold_newton(h, epsilon, P_start, &gamma, phi_start, &w, S)) > 0)
+            goto found;
+    }
+    if (ric_min_rho(h, rho_start, FOLD_BISECTION_RTOL, margin, -1.0, &rho, P, &solution) != RIC_OK ||
+        ric_boundary_covariance(h, P, rho, S) != RIC_OK || ric_disturbance_gain(h, P, rho, L) != LA_OK) {
+        status = RIC_FAILED;
+        goto done;
+    }
+    result->rho = rho;
+    result->newton_steps = 0;
+    result->has_phi = 0;
+    status = RIC_OK;
+    goto done;
+found:
+    la_symmetrize(m, P_start);
+    la_copy(m * m, P_start, P);
+    la_copy(m * m, phi_start, phi);
+    la_copy(h->nv * m, w.L, L);
+    result->rho = sqrt(gamma);
+    result->newton_steps = steps;
+    result->has_phi = 1;
+    status = RIC_OK;
+done:
+    free(P_start);
+    free(phi_start);
+    free_fold_work(&w);
+    return status;
+}
