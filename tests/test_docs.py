@@ -17,9 +17,9 @@ def code_blocks(path: Path, language: str) -> list[str]:
     return re.findall(rf"```{language}\n(.*?)```", path.read_text(encoding="utf-8"), flags=re.S)
 
 
-def test_the_five_documents_exist_and_the_readme_links_to_them():
+def test_the_six_documents_exist_and_the_readme_links_to_them():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    for name in ("theory", "scenario-files", "fmu-reference", "interoperability", "performance"):
+    for name in ("theory", "scenario-files", "fmu-reference", "native-fmus", "interoperability", "performance"):
         assert (ROOT / "docs" / f"{name}.md").is_file(), name
         assert f"docs/{name}.md" in readme, name
 
@@ -81,3 +81,35 @@ def test_the_python_session_of_the_readme_runs(tmp_path, monkeypatch):
     assert namespace["paths"].x.shape[0] == 1000 and namespace["mc"].paths == 100_000
     assert [switch["stage"] for switch in namespace["result"].switches] == [1, 2, 3]
     assert (tmp_path / "my-fmus" / "HybridHinfController.fmu").is_file()
+
+
+@pytest.mark.slow
+def test_the_native_fmu_recipes_compile_an_fmu_and_run_your_plant_in_ecos(built_native, tmp_path):
+    import ctypes
+    import shutil
+    import stat
+    import tomllib
+
+    from conftest import renamed_plant
+    from fmu_hinf.fmu.build import build_fmus
+    compile_recipe, ssp_recipe = code_blocks(ROOT / "docs" / "native-fmus.md", "sh")
+    # 1. an FMU compiled from its own sources with the documented command
+    shutil.copyfile(built_native["example1", 2]["controller"], tmp_path / "HybridHinfController.fmu")
+    subprocess.run(["bash", "-e", "-c", compile_recipe], cwd=tmp_path, check=True, capture_output=True, timeout=300)
+    library = ctypes.CDLL(str(tmp_path / "MyController" / "binaries" / "linux64" / "HybridHinfController.so"))
+    library.fmi2GetVersion.restype = ctypes.c_char_p
+    assert library.fmi2GetVersion() == b"2.0"
+    # 2. the scenario file's plant as someone else's FMU, with the controller in ecos
+    ecospy = pytest.importorskip("ecospy")
+    (scenario_file,) = code_blocks(ROOT / "docs" / "scenario-files.md", "toml")
+    (tmp_path / "my_plant.toml").write_text(scenario_file, encoding="utf-8")
+    scenario = scenario_from_dict(tomllib.loads(scenario_file), source=tmp_path / "my_plant.toml")
+    theirs = build_fmus(scenario, tmp_path / "theirs", native=True)["plant"]
+    renamed_plant(theirs, tmp_path / "MyPlant.fmu", {"x[1]": "position", "u[1]": "force"})
+    ecos = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    ecos.chmod(ecos.stat().st_mode | stat.S_IXUSR)
+    recipe = ssp_recipe.replace("fmu-hinf ", f"{sys.executable} -m fmu_hinf ").replace("ecos simulate", f"{ecos} simulate")
+    result = subprocess.run(["bash", "-e", "-c", recipe], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    header = (tmp_path / "loop.csv").read_text().splitlines()[0]
+    assert "plant::position[REAL]" in header and "controller::stage[INT]" in header

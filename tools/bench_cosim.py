@@ -4,23 +4,29 @@
 
 Reports steps per second of
   * the master's 4-FMU Gauss–Seidel loop (``Master.run``: connections,
-    stage checks, recording);
+    stage checks, recording) on the Python-source FMUs, the native FMI 2.0 and
+    the native FMI 3.0 FMUs, and the native/Python ratio;
   * a bare loop making only the same FMI calls on the same FMUs, with the same
     preallocated ctypes buffers and nothing else — the floor for any master;
+  * the ecos CLI (a C++ host) running the native FMUs' SSP, in FMU-steps per
+    second (its start-up, measured by a run of no steps, taken off);
   * the single-path numpy engine (``fmu_hinf.simulate``).
-The controller is given the designed gains (``use_given_gains``), so all three
-time stepping, not the synthesis at tN. Nothing here is asserted.
+The controller is given the designed gains (``use_given_gains``), so every loop
+times stepping, not the synthesis at tN. Nothing here is asserted.
 """
 
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
+import stat
+import subprocess
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
-import numpy as np
+from fmpy import read_model_description
 
 from fmu_hinf import design_scenario, load_scenario, simulate
 from fmu_hinf.cosim.master import Master
@@ -42,35 +48,49 @@ def master_loop(scenario, fmus, parameters) -> float:
 
 
 def bare_loop(scenario, fmus, parameters) -> float:
-    """The same fmi2GetReal/SetReal/GetInteger/DoStep calls the master makes, in the same order, and nothing else."""
+    """The same get/set/stage/step calls the master makes, in the same order, and nothing else."""
     with Master(scenario, fmus) as master:
         master.initialize(parameters=parameters)
-        times = master.times
-        reads, writes, steps = master._reads, master._writes, master._steps
-        order = master._order
-        early, late = [reads[role] for role in order["read", False]], [reads[role] for role in order["read", True]]
-        inputs_late = [writes[role] for role in order["write", True]]
-        inputs_early = [writes[role] for role in order["write", False]]
+        times, order = master.times, master._order
+        read, write, stage, steps = master._read, master._write, master._stage, master._steps
         outputs, exogenous, draws = master._outputs.values, master._exogenous_slice, master.inputs
-        stage = (master._stage_get, master._stage_refs, master._stage_value)
         started = time.perf_counter()
         for k in range(times.size - 1):
             t, h = times[k], times[k + 1] - times[k]
             outputs[exogenous] = draws[k]
-            for get, refs, size, view in early:
-                get(refs, size, view)
-            for set_, refs, size, values, gather in inputs_late:
-                values.values[:] = outputs[gather]
-                set_(refs, size, values.buffer)
-            for get, refs, size, view in late:
-                get(refs, size, view)
-            stage[0](stage[1], 1, stage[2])
-            for set_, refs, size, values, gather in inputs_early:
-                values.values[:] = outputs[gather]
-                set_(refs, size, values.buffer)
+            read(order["read", False])
+            write(order["write", True])
+            read(order["read", True])
+            stage()
+            write(order["write", False])
             for do_step in steps:
-                do_step(t, h, 1)
+                do_step(t, h)
         return (times.size - 1) / (time.perf_counter() - started)
+
+
+def ecos_cli_fmu_steps(scenario, fmus) -> float | None:
+    """FMU-steps per second of the ecos CLI on the SSP of these FMUs (None without ecospy)."""
+    try:
+        import ecospy
+    except ImportError:
+        return None
+    from fmu_hinf.interop.ssp import export_ssp
+    cli = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    cli.chmod(cli.stat().st_mode | stat.S_IXUSR)
+    with tempfile.TemporaryDirectory() as folder:
+        ssp = export_ssp(scenario, Path(folder) / "bench.ssp", fmus)
+
+        def wall(stop: float) -> float:
+            started = time.perf_counter()
+            subprocess.run([str(cli), "simulate", "--path", str(ssp), "--stopTime", repr(stop), "--stepSize",
+                            repr(scenario.h), "--noCsv", "--noParallel"], cwd=folder, check=True,
+                           capture_output=True, env={"PATH": "/usr/bin:/bin"})
+            return time.perf_counter() - started
+
+        steps = int(round((scenario.Tf - scenario.t0) / scenario.h))
+        startup = min(wall(0.0) for _ in range(3))
+        running = min(wall(scenario.Tf) for _ in range(3))
+    return 4 * steps / max(running - startup, 1e-9)
 
 
 def engine_loop(scenario, design) -> float:
@@ -82,28 +102,42 @@ def engine_loop(scenario, design) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3, help="runs of each loop; the best is reported")
+    parser.add_argument("--repeat", type=int, default=9, help="runs of each loop; the best is reported")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", module="cvxpy")
     scenario = load_scenario("example3")
-    fmus = ensure_fmus(scenario)
+    variants = {"python": ensure_fmus(scenario), "native_fmi2": ensure_fmus(scenario, native=True, fmi=2),
+                "native_fmi3": ensure_fmus(scenario, native=True, fmi=3)}
     design = design_scenario(scenario)
     parameters = given_gains(design)
-    report = {
-        "master": max(master_loop(scenario, fmus, parameters) for _ in range(args.repeat)),
-        "bare_fmi_calls": max(bare_loop(scenario, fmus, parameters) for _ in range(args.repeat)),
-        "numpy_engine_single_path": max(engine_loop(scenario, design) for _ in range(args.repeat)),
-    }
-    report["master_overhead"] = report["bare_fmi_calls"] / report["master"]
+    best = lambda loop, fmus: max(loop(scenario, fmus, parameters) for _ in range(args.repeat))  # noqa: E731
+    report = {f"master_{name}": best(master_loop, fmus) for name, fmus in variants.items()}
+    report.update({f"bare_fmi_calls_{name}": best(bare_loop, fmus) for name, fmus in variants.items()})
+    report["native_over_python"] = report["master_native_fmi2"] / report["master_python"]
+    report["ecos_cli_fmu_steps_per_second"] = ecos_cli_fmu_steps(scenario, variants["native_fmi2"])
+    # the same host on Example 1's FMUs, which have a seventh of the variables: what its cost grows with
+    small = load_scenario("example1")
+    report["ecos_cli_fmu_steps_per_second_example1"] = ecos_cli_fmu_steps(small, ensure_fmus(small, native=True))
+    report["variables"] = {name: sum(len(read_model_description(str(path)).modelVariables)
+                                     for path in fmus.paths.values())
+                           for name, fmus in (("example3", variants["native_fmi2"]),
+                                              ("example1", ensure_fmus(small, native=True)))}
+    report["numpy_engine_single_path"] = max(engine_loop(scenario, design) for _ in range(args.repeat))
     if args.json:
         print(json.dumps(report, indent=2))
         return
     print("Example 3, 650 steps, 4 FMUs (steps per second, best of", args.repeat, "runs)")
-    print(f"  master (Gauss-Seidel, recording, stage checks)  {report['master']:10.0f}")
-    print(f"  bare loop, the same FMI calls only              {report['bare_fmi_calls']:10.0f}")
-    print(f"  master overhead over the bare calls             {report['master_overhead']:10.2f}x")
-    print(f"  single-path numpy engine                        {report['numpy_engine_single_path']:10.0f}")
+    for name in variants:
+        print(f"  master on the {name.replace('_', ' ')} FMUs {'':<{14 - len(name)}}{report[f'master_{name}']:10.0f}"
+              f"   (bare FMI calls {report[f'bare_fmi_calls_{name}']:10.0f})")
+    print(f"  native FMI 2.0 / Python-source FMUs, master        {report['native_over_python']:10.1f}x")
+    ecos, small = report["ecos_cli_fmu_steps_per_second"], report["ecos_cli_fmu_steps_per_second_example1"]
+    print("  ecos CLI on the native SSP (FMU-steps/s)           " + ("not installed" if ecos is None else
+                                                                 f"{ecos:10.0f}   ({report['variables']['example3']} "
+                                                                 f"variables; Example 1, "
+                                                                 f"{report['variables']['example1']}: {small:.0f})"))
+    print(f"  single-path numpy engine                           {report['numpy_engine_single_path']:10.0f}")
 
 
 if __name__ == "__main__":

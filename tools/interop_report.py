@@ -1,10 +1,11 @@
 """Run a scenario's SSP in ecos (CLI and Python API) and libcosim; compare with the fmpy master.
 
-    python tools/interop_report.py [example2]
+    python tools/interop_report.py [example2] [--native]
 
 Prints, for each external master, the largest difference of the plant state
 from our master's Gauss–Seidel and Jacobi runs (noise from the ExogenousSource
 FMU, as the external masters have it), which tells which ordering it uses.
+``--native`` runs the native FMI 2.0 FMUs instead of the Python-source ones.
 """
 
 from __future__ import annotations
@@ -71,8 +72,10 @@ def libcosim_run(ssp: Path, scenario, steps: int) -> np.ndarray:
 
 def main() -> None:
     warnings.filterwarnings("ignore")
-    scenario = load_scenario(sys.argv[1] if len(sys.argv) > 1 else "example2")
-    fmus = ensure_fmus(scenario)
+    arguments = [argument for argument in sys.argv[1:] if argument != "--native"]
+    native = "--native" in sys.argv[1:]
+    scenario = load_scenario(arguments[0] if arguments else "example2")
+    fmus = ensure_fmus(scenario, native=native)
     ours = {ordering: run_cosimulation(scenario, fmus, exogenous="fmu", ordering=ordering).trajectory.x[0]
             for ordering in ("gauss-seidel", "jacobi")}
     steps = ours["jacobi"].shape[0] - 1
@@ -82,7 +85,7 @@ def main() -> None:
         runs = {"ecos CLI (CSV, 6 decimals)": ecos_cli_run(ssp, scenario, folder),
                 "ecospy (Python API, doubles)": ecospy_run(ssp, scenario, steps),
                 "libcosimpy (observer, doubles)": libcosim_run(ssp, scenario, steps)}
-    print(f"{scenario.name}: max |x − x_master| over {steps} steps")
+    print(f"{scenario.name} ({fmus.variant} FMUs): max |x − x_master| over {steps} steps")
     print(f"  {'master':32s} {'vs Gauss-Seidel':>16s} {'vs Jacobi':>12s}")
     for label, x in runs.items():
         start = 1 if label.startswith("libcosim") else 0  # its observer has no values before the first step
