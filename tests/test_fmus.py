@@ -221,3 +221,31 @@ def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_
         # the Python-source FMUs add the traceback of the exception (the native ones have none)
         assert ("Traceback" in text) == (every_variant["example1"].variant == "python")
         assert times[k] == scenario.tN
+
+
+def test_calls_the_standard_forbids_are_errors_with_a_message(every_variant):
+    with Unit(every_variant["example1"]["controller"], "strict") as unit:
+        with pytest.raises(CosimulationError):
+            unit.do_step(0.0, 0.01)  # before initialization
+        assert "DoStep refused" in unit.messages[-1].text and "after initialization" in unit.messages[-1].text
+        unit.enter_initialization(0.0)
+        with pytest.raises(CosimulationError):
+            unit.set("T1", 0.5)  # before tN: stage 2 would be skipped
+        assert "must come after tN = 1" in unit.messages[-1].text
+        unit.call(f"{unit.prefix}ExitInitializationMode")
+        with pytest.raises(CosimulationError):
+            unit.set("u", [1.0])  # an output
+        assert "is an output" in unit.messages[-1].text
+        with pytest.raises(CosimulationError):
+            unit.set("rho", 2.0)  # a fixed parameter after initialization
+        assert "fixed parameter" in unit.messages[-1].text
+        assert float(unit.get("rho")) == 0.9
+        unit.do_step(0.0, 0.01)
+        with pytest.raises(CosimulationError):
+            unit.do_step(0.5, 0.01)  # time out of order
+        assert "steps must follow each other" in unit.messages[-1].text
+        unit.do_step(0.01, 0.01)  # and it carries on where it was
+        unit.call(f"{unit.prefix}Terminate")
+        with pytest.raises(CosimulationError):
+            unit.do_step(0.02, 0.01)  # after terminate
+        assert "the FMU is terminated" in unit.messages[-1].text

@@ -228,27 +228,6 @@ def test_an_fmu_state_from_another_fmu_is_refused_with_a_message(built_native):
         assert "states have" in other.messages[-1].text or "another FMU" in other.messages[-1].text
 
 
-@pytest.mark.parametrize("fmi", [fmi for fmi, _ in NATIVE])
-def test_calls_the_standard_forbids_are_errors_with_a_message(built_native, fmi):
-    path = built_native["example1", fmi]["controller"]
-    with Unit(path, "strict") as unit:
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.0, 0.01)  # before initialization
-        assert "DoStep refused" in unit.messages[-1].text and "after initialization" in unit.messages[-1].text
-        unit.initialize(0.0)
-        with pytest.raises(CosimulationError):
-            unit.set("u", [1.0])  # an output
-        assert "is an output" in unit.messages[-1].text
-        with pytest.raises(CosimulationError):
-            unit.set("rho", 2.0)  # a fixed parameter after initialization
-        assert "fixed parameter" in unit.messages[-1].text
-        unit.do_step(0.0, 0.01)
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.5, 0.01)  # time out of order
-        assert "steps must follow each other" in unit.messages[-1].text
-        unit.do_step(0.01, 0.01)  # and it carries on where it was
-
-
 def test_reset_gives_a_fresh_run(built_native, scenarios):
     scenario = scenarios["example2"]
     with Master(scenario, built_native["example2", 3], exogenous="fmu") as master:

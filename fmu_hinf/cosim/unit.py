@@ -119,6 +119,7 @@ class Unit:
                                     + self._recent(0)) from None
         self.component = self.fmu.component
         self.free = False
+        self.initialized = False  # Terminate is allowed only after initialization
 
     def _log2(self, component, instance, status, category, message):
         self._log(instance.decode("utf-8", "replace") if instance else self.name, status, category, message)
@@ -375,6 +376,7 @@ class Unit:
             self.call("fmi2EnterInitializationMode")
         else:
             self.call("fmi3EnterInitializationMode", False, 0.0, start, stop is not None, 0.0 if stop is None else stop)
+        self.initialized = True
 
     def initialize(self, start: float, stop: float | None = None, parameters: dict | None = None) -> None:
         """Enter initialization mode, set ``parameters``, exit it."""
@@ -388,13 +390,15 @@ class Unit:
 
     def reset(self) -> None:
         self.call(f"{self.prefix}Reset")
+        self.initialized = False
 
     def close(self) -> None:
         """Terminate (its failure is only logged), free the instance, and remove the extracted files."""
         if self.free:
             return
         try:
-            self.call(f"{self.prefix}Terminate")
+            if self.initialized:
+                self.call(f"{self.prefix}Terminate")
         except CosimulationError as error:
             self.logger.warning("%s", error)
         self._functions[f"{self.prefix}FreeInstance"](self.component)

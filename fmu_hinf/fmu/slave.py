@@ -40,6 +40,8 @@ UNIT_BASES = {"s": {"s": "1"}}
 """The SI base-unit exponents of every unit a variable table uses."""
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+PHASE_TEXT = {"instantiated": "instantiated", "initialization": "in initialization mode", "stepping": "stepping",
+              "terminated": "terminated"}
 
 
 class Rejected(Exception):
@@ -65,6 +67,7 @@ class GuardedSlave(Fmi2Slave):
             experiment = self.config["default_experiment"]
             self.default_experiment = DefaultExperiment(experiment["start"], experiment["stop"], experiment["step"])
         self.time = 0.0
+        self.phase = "instantiated"
         self.values: dict[str, np.ndarray] = {}
         self._fmi_index: dict[str, int] = {}
         self._table = {variable.name: variable for variable in self.INTERFACE.variables}
@@ -102,6 +105,14 @@ class GuardedSlave(Fmi2Slave):
 
     def _setter(self, variable: Variable, index: tuple, dtype, fmi_name: str):
         def set_(value):
+            if variable.causality == "output":
+                raise Rejected(f"Set refused: {fmi_name} is an output of {self.INTERFACE.model_identifier}; only "
+                               f"its inputs and parameters can be set")
+            if variable.fmi_variability == "fixed" and self.phase in ("stepping", "terminated"):
+                raise Rejected(f"Set refused: {fmi_name} is a fixed parameter; it can be set only before "
+                               f"ExitInitializationMode")
+            if self.phase == "terminated":
+                raise Rejected(f"Set refused: the FMU is terminated; reset it first")
             if dtype is float and not math.isfinite(value):
                 raise Rejected(f"{fmi_name} = {value!r} rejected: values must be finite; "
                                f"{self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
@@ -158,23 +169,45 @@ class GuardedSlave(Fmi2Slave):
             self.report(f"{what} failed: {exc}\n{detail}")
         return fallback
 
+    def _require(self, call: str, phases: tuple[str, ...], when: str) -> None:
+        if self.phase not in phases:
+            raise Rejected(f"{call} refused: it is allowed {when}, and the FMU is {PHASE_TEXT[self.phase]}")
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         def setup():
+            self._require("fmi2SetupExperiment", ("instantiated",), "after instantiation or reset only")
             self.time = float(start_time)
         self._guard("fmi2SetupExperiment", setup)
 
+    def enter_initialization_mode(self):
+        def enter():
+            self._require("fmi2EnterInitializationMode", ("instantiated",), "after instantiation or reset only")
+            self.phase = "initialization"
+        self._guard("fmi2EnterInitializationMode", enter)
+
     def exit_initialization_mode(self):
         def initialize():
+            self._require("fmi2ExitInitializationMode", ("initialization",), "in initialization mode only")
             self.configure()
             self.start()
+            self.phase = "stepping"
         self._guard("fmi2ExitInitializationMode", initialize)
+
+    def terminate(self):
+        def end():
+            self._require("fmi2Terminate", ("initialization", "stepping"), "after initialization only")
+            self.phase = "terminated"
+        self._guard("fmi2Terminate", end)
 
     def do_step(self, current_time, step_size):
         def advance():
+            self._require("fmi2DoStep", ("stepping",), "after initialization only")
             if not (step_size > 0 and math.isfinite(step_size)):
-                raise Rejected(f"fmi2DoStep: the communication step size must be > 0, got {step_size!r}")
+                raise Rejected(f"fmi2DoStep refused: the communication step size must be > 0 and finite, got "
+                               f"{step_size!r}")
             if not same_time(current_time, self.time):
-                raise Rejected(f"fmi2DoStep: the step starts at {current_time!r}, but the FMU is at {self.time!r}")
+                raise Rejected(f"fmi2DoStep refused: the step starts at t = {current_time!r}, but the FMU is at "
+                               f"t = {self.time!r} (steps must follow each other)")
             self.step(float(current_time), float(step_size))
             self.time = float(current_time) + float(step_size)
             return True
@@ -206,14 +239,14 @@ class GuardedSlave(Fmi2Slave):
     def _get_fmu_state(self):
         def capture():
             return {"values": {name: array.tolist() for name, array in self.values.items()},
-                    "time": self.time, "hidden": self.hidden_state()}
+                    "time": self.time, "phase": self.phase, "hidden": self.hidden_state()}
         return self._guard("fmi2GetFMUstate", capture, {})
 
     def _set_fmu_state(self, state):
         def restore():
             for name, array in state["values"].items():
                 self.values[name] = np.array(array, dtype=self.values[name].dtype).reshape(self.values[name].shape)
-            self.time = state["time"]
+            self.time, self.phase = state["time"], state["phase"]
             self.configure()
             self.restore_hidden(state["hidden"])
         self._guard("fmi2SetFMUstate", restore)
