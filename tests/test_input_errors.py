@@ -157,7 +157,8 @@ def test_toml_file_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("keywords, field, reason", [
-    ({"paths": 0}, "paths", "at least 1"), ({"paths": 2.5}, "paths", "whole number"),
+    ({"paths": 0}, "paths", "at least 2"), ({"paths": 1}, "paths", r"at least 2 \(a standard error needs two\)"),
+    ({"paths": 2.5}, "paths", "whole number"),
     ({"paths": 10, "chunk": 0}, "chunk", "at least 1")])
 def test_monte_carlo_path_counts(keywords, field, reason):
     from fmu_hinf.analysis.montecarlo import run_monte_carlo
@@ -171,3 +172,44 @@ def test_simulate_path_count():
     with pytest.raises(InputError, match="at least 0") as info:
         simulate(load_scenario("example1"), 2, first_path=-1)
     assert info.value.field == "first_path"
+
+
+@pytest.mark.parametrize("path, value, field", [
+    (("plant", "x0"), [1e300, 0.0, 0.0], "plant.x0"),
+    (("observation", "Xr"), "huge sample", "observation.Xr"),
+    (("rho",), 1e300, "rho"),
+])
+def test_a_value_whose_products_would_overflow_is_refused_before_it_reaches_inf(base, path, value, field):
+    # such values used to pass validation, then run into inf inside solve_ivp, or a certificate "passed" with
+    # an infinite residual
+    if value == "huge sample":
+        value = copy.deepcopy(base["observation"]["Xr"])
+        value[0][3] = 1e300
+    expect(base, path, value, field, "beyond 1e\\+50, where products overflow; rescale the units")
+
+
+def test_a_design_at_an_overflowing_rho_is_refused_naming_rho():
+    with pytest.raises(InputError, match="beyond 1e\\+50") as info:
+        design_scenario(load_scenario("example1"), rho=1e300)
+    assert info.value.field == "rho"
+
+
+@pytest.mark.parametrize("changes", [{"Tf": 1e9}, {"h": 1e-300}])
+def test_a_horizon_of_too_many_steps_is_refused_before_anything_is_allocated(base, changes):
+    data = copy.deepcopy(base)
+    data["stages"].update(changes)
+    with pytest.raises(InputError, match="steps; at most 1,000,000") as info:
+        scenario_from_dict(data)
+    assert info.value.field == "stages.h"
+
+
+def test_work_beyond_this_machines_memory_is_refused_before_anything_is_allocated():
+    from fmu_hinf.analysis.engine import simulate
+    from fmu_hinf.analysis.montecarlo import run_monte_carlo
+    scenario = load_scenario("example1")
+    with pytest.raises(InputError, match="more than half of this machine's") as info:
+        run_monte_carlo(scenario, 10**12)
+    assert info.value.field == "paths" and "10" in info.value.reason
+    with pytest.raises(InputError, match="kept paths of 600 steps need about") as info:
+        simulate(scenario, 10**9)
+    assert info.value.field == "paths"

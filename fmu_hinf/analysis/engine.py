@@ -17,7 +17,7 @@ from ..core.errors import InputError
 from ..core.scenario import Scenario
 from ..core.signals import SIGNALS
 from ..core.threads import single_threaded
-from ..core.validation import as_count
+from ..core.validation import as_count, check_memory
 from ..dynamics.controller import Gains, HybridController, stage_at
 from ..dynamics.sde import ReferenceModel, plant_step, reference_next
 from .noise import Inputs, exogenous_inputs
@@ -159,6 +159,10 @@ def simulate(scenario: Scenario, paths: int = 1, *, seed: int | None = None, sch
     if not isinstance(scenario, Scenario):
         raise InputError("scenario", f"expected a Scenario (see fmu_hinf.load_scenario), got {type(scenario).__name__}")
     paths, first_path = as_count("paths", paths), as_count("first_path", first_path, minimum=0)
+    steps = scenario.grid().size - 1
+    # every path is kept: the trajectory and the inputs drawn for it
+    check_memory("paths", 16.0 * paths * (steps + 1) * (2 * scenario.n + scenario.plant.nu + scenario.nv + 1),
+                 f"{paths} kept paths of {steps} steps")
     times = scenario.grid()
     inputs = exogenous_inputs(scenario, times, paths, seed=seed, first_path=first_path, antithetic=antithetic)
     controller = HybridController.for_scenario(scenario, gains)

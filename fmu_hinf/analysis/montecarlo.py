@@ -9,7 +9,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.scenario import Scenario
 from ..core.threads import single_threaded
-from ..core.validation import as_count
+from ..core.validation import as_count, check_memory
 from ..dynamics.controller import Gains, HybridController, stage_schedule
 from ..synthesis.pipeline import Design
 from . import kernel
@@ -141,7 +141,11 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     scheme = scheme or scenario.scheme
     if engine not in ENGINES:
         raise InputError("engine", f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
-    paths, chunk = as_count("paths", paths), as_count("chunk", chunk)
+    paths, chunk = as_count("paths", paths, minimum=2, why="a standard error needs two"), as_count("chunk", chunk)
+    steps, n = scenario.grid().size - 1, scenario.n
+    # per path: 5 integrals × 3 stages and 3 quadratic forms; per chunk: the increments and the states
+    check_memory("paths", 8.0 * (18 * paths + min(chunk, paths) * (steps + 1) * (3 * n + scenario.nv + 2)),
+                 f"{paths} paths of {steps} steps")
     fast = engine == "numba" or (engine == "auto" and kernel.available() and scenario.deterministic)
     if fast and not scenario.deterministic:
         raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")

@@ -19,6 +19,9 @@ from .signals import SIGNALS, Signal
 from .systems import Plant
 from .validation import as_increasing, as_matrix, as_positive, as_seed, as_square, as_symmetric
 
+MAX_STEPS = 1_000_000
+"""The most communication steps from t0 to Tf a scenario may take."""
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -98,6 +101,10 @@ class Scenario:
             raise InputError("stages.Tf", f"must be later than T1 = {self.T1:g}, got {self.Tf:g}")
         if self.h > self.Tf - times[0]:
             raise InputError("stages.h", f"the communication step {self.h:g} exceeds the horizon")
+        steps = (self.Tf - times[0]) / self.h
+        if steps > MAX_STEPS:
+            raise InputError("stages.h", f"h = {self.h:g} from t0 = {times[0]:g} to Tf = {self.Tf:g} is {steps:.3g} "
+                                         f"steps; at most {MAX_STEPS:,} (every run keeps every step)")
         SCHEME.check(self.scheme)
         set_("seed", as_seed("seed", self.seed))
         if not isinstance(self.design, DesignOptions):

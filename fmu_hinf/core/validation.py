@@ -7,9 +7,15 @@ Numbers must be numbers: a string or a boolean is refused, never converted.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from .errors import InputError
+
+LARGEST = 1e50
+"""The largest magnitude an input may have: squares and the products of a few such numbers stay finite in double
+precision, so no cost or moment overflows to inf on its way."""
 
 
 def _numbers(field: str, value, what: str) -> np.ndarray:
@@ -21,6 +27,15 @@ def _numbers(field: str, value, what: str) -> np.ndarray:
     if raw.dtype.kind not in "iuf":
         raise InputError(field, f"expected {what} of numbers, got {value!r}")
     return raw.astype(float)
+
+
+def _bounded(field: str, array: np.ndarray) -> None:
+    if not np.all(np.isfinite(array)):
+        raise InputError(field, "contains NaN or infinite entries")
+    largest = float(np.abs(array).max())
+    if largest > LARGEST:
+        raise InputError(field, f"an entry of magnitude {largest:.3g} is beyond {LARGEST:g}, where products "
+                                f"overflow; rescale the units")
 
 
 def as_matrix(field: str, value, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
@@ -35,8 +50,7 @@ def as_matrix(field: str, value, shape: tuple[int | None, int | None] | None = N
         array = array.reshape(1, -1)
     if array.ndim != 2 or array.size == 0:
         raise InputError(field, f"expected a non-empty matrix (list of rows), got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise InputError(field, "contains NaN or infinite entries")
+    _bounded(field, array)
     if shape is not None:
         rows, cols = shape
         if (rows is not None and array.shape[0] != rows) or (cols is not None and array.shape[1] != cols):
@@ -52,8 +66,7 @@ def as_vector(field: str, value, length: int | None = None) -> np.ndarray:
         array = array.reshape(1)
     if array.ndim != 1 or array.size == 0:
         raise InputError(field, f"expected a non-empty list of numbers, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise InputError(field, "contains NaN or infinite entries")
+    _bounded(field, array)
     if length is not None and array.size != length:
         raise InputError(field, f"expected {length} entries, got {array.size}")
     return array
@@ -76,6 +89,8 @@ def as_number(field: str, value) -> float:
     number = float(value)
     if not np.isfinite(number):
         raise InputError(field, f"must be finite, got {number}")
+    if abs(number) > LARGEST:
+        raise InputError(field, f"{number:.3g} is beyond {LARGEST:g}, where products overflow; rescale the units")
     return number
 
 
@@ -87,12 +102,12 @@ def as_positive(field: str, value, *, allow_zero: bool = False) -> float:
     return number
 
 
-def as_count(field: str, value, minimum: int = 1) -> int:
-    """Return ``value`` as an int ≥ ``minimum`` (a number of paths, a chunk size, …)."""
+def as_count(field: str, value, minimum: int = 1, why: str = "") -> int:
+    """Return ``value`` as an int ≥ ``minimum`` (a number of paths, a chunk size, …); ``why`` explains the minimum."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise InputError(field, f"expected a whole number, got {value!r}")
     if value < minimum:
-        raise InputError(field, f"must be at least {minimum}, got {value}")
+        raise InputError(field, f"must be at least {minimum}{f' ({why})' if why else ''}, got {value}")
     return int(value)
 
 
@@ -143,3 +158,36 @@ def as_increasing(field: str, value) -> np.ndarray:
         raise InputError(field, f"must be strictly increasing (entry {where + 1} = {times[where + 1]} "
                                 f"follows {times[where]})")
     return times
+
+
+def physical_memory() -> int | None:
+    """This machine's memory in bytes (None where the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _bytes(count: float) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if count < 1024 or unit == "PiB":
+            return f"{count:.3g} {unit}"
+        count /= 1024
+    raise AssertionError  # the loop returns
+
+
+def check_memory(field: str, nbytes: float, what: str) -> None:
+    """Refuse work whose arrays would take more than half of this machine's memory, before allocating them.
+
+    Examples
+    --------
+    >>> check_memory("paths", 1e3, "1000 paths")
+    >>> check_memory("paths", 1e30, "10²⁸ paths")
+    Traceback (most recent call last):
+    ...
+    fmu_hinf.core.errors.InputError: paths: 10²⁸ paths need about 8.88e+14 PiB, more than half of this machine's ...
+    """
+    memory = physical_memory()
+    if memory is not None and nbytes > memory / 2:
+        raise InputError(field, f"{what} need about {_bytes(nbytes)}, more than half of this machine's "
+                                f"{_bytes(memory)}")

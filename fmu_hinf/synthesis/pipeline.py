@@ -18,6 +18,7 @@ from ..core.options import DesignOptions
 from ..core.scenario import Scenario
 from ..core.systems import AugmentedSystem, Plant
 from ..core.threads import single_threaded
+from ..core.validation import as_positive
 from .error_feedback import Theorem3Design, synthesize_theorem3
 from .state_feedback import Theorem2Design, min_rho_theorem2, synthesize_theorem2
 
@@ -120,6 +121,7 @@ def design_from_samples(plant: Plant, B3, Q, R, rho: float, times, samples, opti
         For bad data, an infeasible ρ or a non-Hurwitz Âr, naming the field.
     """
     options = options or DesignOptions()
+    rho = as_positive("rho", rho)
     clock = {}
     started = time.perf_counter()
     est = estimate(times, samples, options.estimator)

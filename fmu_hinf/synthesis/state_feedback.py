@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import InputError
+from ..core.validation import as_positive
 from ..core.options import DEFAULT_MARGIN, METHOD
 from ..core.systems import AugmentedSystem
 from .certificates import Certificate, certify_theorem2, require_passed
@@ -101,8 +102,7 @@ def synthesize_theorem2(system: AugmentedSystem, rho: float, *, method: str = "r
         feasible ρ), on ``Ar_hat`` when Âr is not Hurwitz, on ``design.method``.
     """
     METHOD.check(method)
-    if not (np.isfinite(rho) and rho > 0):
-        raise InputError("rho", f"must be a finite number > 0, got {rho!r}")
+    rho = as_positive("rho", rho)
     check_reference_hurwitz(system)
 
     def infeasible(reason: str) -> InputError:
