@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import traceback
+import warnings
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -161,7 +162,15 @@ class GuardedSlave(Fmi2Slave):
 
     def _guard(self, what: str, action, fallback=None):
         try:
-            return action()
+            # a Python warning (an EstimationWarning at tN) goes through the FMI logger, not to the host's stderr
+            # (reported even when the action then fails: the warning is often the reason)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                try:
+                    return action()
+                finally:
+                    for warning in caught:
+                        self.report(str(warning.message), Fmi2Status.warning)
         except Rejected as rejected:
             self.report(str(rejected), rejected.status)
         except Exception as exc:  # noqa: BLE001 - every failure becomes a logged fmi2Error

@@ -54,13 +54,15 @@ static Status design(Instance *instance) {
         r.Ar_hat = REAL(Ar_hat), r.K2 = REAL(K2), r.K3 = REAL(K3), r.L2 = m->L2, r.L3 = m->L3;
         {
             double P2[4 * N * N], P3[4 * N * N];
-            r.P2 = P2, r.P3 = P3;
-            if (design_from_samples(&p, SAMPLES, m->sample_times, m->samples, &r, message, sizeof message))
-                return instance_fail(instance, "the design at tN failed: %s", message);
+            int failed;
+            r.P2 = P2, r.P3 = P3, r.rank_deficient = 0;
+            failed = design_from_samples(&p, SAMPLES, m->sample_times, m->samples, &r, message, sizeof message);
+            /* the warning comes first: it is often the reason the design then fails */
+            if (r.rank_deficient)
+                instance_log(instance, STATUS_WARNING, "observation.Xr: Xr Xr' has rank < n = %d; the estimate is "
+                             "the minimum-norm least-squares solution and is not unique", N);
+            if (failed) return instance_fail(instance, "the design at tN failed: %s", message);
         }
-        if (r.rank_deficient)
-            instance_log(instance, STATUS_WARNING, "observation.Xr: Xr Xr' has rank < n = %d; the estimate is the "
-                         "minimum-norm least-squares solution and is not unique", N);
         m->worst_case = 1;
         REAL(cert2_max_eig)[0] = r.cert2_max_eig, REAL(cert3_max_eig)[0] = r.cert3_max_eig;
         REAL(cert2_min_eig_M)[0] = r.cert2_min_eig_M, REAL(cert3_min_eig_M)[0] = r.cert3_min_eig_M;
