@@ -164,6 +164,11 @@ def _kernel(x0, xr, h, stage, index, M0, M1, M2, b0, b1, b2, Kx, ur, dW, Q, R, v
 _compiled = None
 
 
+def ready() -> bool:
+    """True when this process has the compiled kernel at hand (compiled, or loaded from numba's cache)."""
+    return _compiled is not None and bool(_compiled.signatures)
+
+
 def _get_kernel():
     global _compiled, _store_state
     if _compiled is None:

@@ -9,15 +9,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import warnings
 
 import numpy as np
 
+from ..core import interrupts
 from ..core.errors import EstimationWarning, FmuHinfError, InputError
 from ..core.jsonsafe import json_safe
 from ..core.options import ESTIMATOR, METHOD, SCHEME, THEOREM3
 from ..core.threads import single_threaded
+from .progress import progress
 from .scenario_files import builtin_scenarios, load_scenario
 
 
@@ -41,18 +44,19 @@ def _design(args) -> int:
 
 
 def _montecarlo(args) -> int:
-    from tqdm import tqdm
-
+    from ..analysis import kernel
     from ..analysis.moments import exact_moments
     from ..analysis.montecarlo import run_monte_carlo
 
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = scenario.replace(seed=args.seed)
-    with tqdm(total=args.paths, desc="paths", unit="path", disable=args.json or not sys.stderr.isatty(),
-              file=sys.stderr) as bar:
+    if scenario.deterministic and kernel.available() and not kernel.ready():
+        print("montecarlo: loading the compiled kernel (the first run after an install compiles it, which takes "
+              "up to a minute; it is cached for the runs after)", file=sys.stderr, flush=True)
+    with progress(args.paths, "montecarlo", "path") as advance:
         mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
-                             chunk=args.chunk, progress=bar.update)
+                             chunk=args.chunk, progress=advance)
     effort = mc.design.stage3.objective == "effort"
     rho = scenario.rho
     star_mc = [mc.star(rho, stage, effort) for stage in (2, 3)]
@@ -114,23 +118,20 @@ def _build(args) -> int:
 
 
 def _run(args) -> int:
-    from tqdm import tqdm
-
     from ..cosim.master import run_cosimulation
     from ..fmu.build import ensure_fmus
-    from .reports import write_results
+    from .reports import results_folder, write_results
 
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = scenario.replace(seed=args.seed)
-    folder = args.output or f"results/{scenario.name}"
+    folder = results_folder(args.output or f"results/{scenario.folder_name}", scenario)  # before the work
     fmus = ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi)
-    steps = scenario.grid().size - 1
-    show = not args.json and sys.stderr.isatty()
-    with tqdm(total=2 * steps - int(round((scenario.T1 - scenario.t0) / scenario.h)), desc="co-simulation",
-              unit="step", disable=not show, file=sys.stderr) as bar:
+    times = scenario.grid()
+    steps = 2 * (times.size - 1) - int(np.searchsorted(times, scenario.T1))  # the fork re-runs [T1, Tf]
+    with progress(steps, "co-simulation", "step", quiet=args.json) as advance:
         result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
-                                  logging_on=args.fmu_logging, progress=bar.update)
+                                  logging_on=args.fmu_logging, progress=advance)
     data = write_results(folder, result, scenario, plots=not args.no_plots)
     if args.json:
         print_json(data)
@@ -189,21 +190,23 @@ def _regress(args) -> int:
 
 
 def _sweep(args) -> int:
-    from tqdm import tqdm
-
+    from .reports import results_folder
     from .sweep import expand, parse_grid, run_sweep, summarise, write_plots, write_table
 
     scenario = load_scenario(args.scenario)
     grid = parse_grid(args.grid or [])
-    folder = args.output or f"results/sweep-{scenario.name}"
-    os.makedirs(folder, exist_ok=True)
+    folder = str(results_folder(args.output or f"results/sweep-{scenario.folder_name}", scenario))
     total = len(expand(grid, args.seeds))
-    with tqdm(total=total, desc=f"sweep ({args.backend})", unit="task", disable=not sys.stderr.isatty(),
-              file=sys.stderr) as bar:
-        rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
-                         workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
-                         progress=bar.update)
-    table = write_table(rows, os.path.join(folder, "sweep.csv"))
+    table = os.path.join(folder, "sweep.csv")
+    try:
+        with progress(total, f"sweep ({args.backend})", "task", quiet=args.json) as advance:
+            rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
+                             workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
+                             table=table, resume=args.resume, progress=advance)
+    except KeyboardInterrupt:
+        print(f"sweep: the finished tasks are in {table}; --resume runs the others", file=sys.stderr)
+        raise
+    table = write_table(rows, table)  # in task order
     plots = write_plots(rows, grid, folder) if grid and not args.no_plots else []
     summary = summarise(rows, grid)
     if args.json:
@@ -313,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="LocalCluster worker processes (default: the number of cores)")
     sweep.add_argument("-o", "--output", help="results folder (default: results/sweep-SCENARIO)")
     sweep.add_argument("--fmus", default="fmu-build/sweep", help="where the driver builds the FMU sets (cosim)")
+    sweep.add_argument("--resume", action="store_true",
+                       help="keep the rows the table already holds for this sweep and run only the other tasks")
     _add_variant_options(sweep)
     sweep.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     sweep.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
@@ -332,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    interrupts.install()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", EstimationWarning)
@@ -345,9 +351,10 @@ def main(argv=None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stdout = open(os.devnull, "w")
         return 0
-    except KeyboardInterrupt:
-        print("fmu-hinf: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        stopped = exc if isinstance(exc, interrupts.Interrupted) else interrupts.Interrupted(signal.SIGINT)
+        print(f"fmu-hinf: interrupted ({signal.Signals(stopped.signum).name})", file=sys.stderr)
+        return stopped.exit_status
 
 
 if __name__ == "__main__":

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
+from ..core.errors import InputError
 from ..core.jsonsafe import json_safe
 from ..core.scenario import Scenario
 from ..cosim.master import Cosimulation
@@ -46,15 +48,60 @@ def _indent(text: str, prefix: str = "    ") -> str:
     return "\n".join(prefix + line for line in text.splitlines())
 
 
-def write_results(folder, result: Cosimulation, scenario: Scenario, *, plots: bool = True) -> dict:
-    """CSV, figures and the JSON summary into ``folder``; returns the summary."""
+SUMMARY = "summary.json"
+
+
+def _previous_summary(folder: Path) -> dict:
+    try:
+        data = json.loads((folder / SUMMARY).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def results_folder(folder, scenario: Scenario, field: str = "output") -> Path:
+    """The folder a run will write into, checked before the work starts.
+
+    It must be a folder this process can create and write, and not hold another scenario's results (the
+    ``source`` its summary names): a copy of ``example1.toml`` that keeps ``name = "example1"`` must not
+    overwrite the built-in's results.
+    """
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(field, f"{folder} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(field, f"cannot create {folder}: {exc.strerror}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(field, f"{folder} is not writable")
+    owner = _previous_summary(folder).get("source", "")
+    if owner and scenario.source and owner != scenario.source:
+        raise InputError(field, f"{folder} holds the results of another scenario ({owner}); choose another "
+                                f"folder with -o, or remove that one")
+    return folder
+
+
+def write_results(folder, result: Cosimulation, scenario: Scenario, *, plots: bool = True) -> dict:
+    """CSV, figures and the JSON summary into ``folder``; returns the summary.
+
+    A run owns its folder's outputs: what the previous run there wrote (its summary lists it) and this one
+    does not write again, figures left by a run with plots for instance, is removed.
+    """
+    folder = results_folder(folder, scenario)
+    previous = _previous_summary(folder).get("files", {})
     files = {"csv": str(write_csv(folder / "trajectory.csv", result.trajectory, scenario))}
     if plots:
         files.update(write_figures(folder, result, scenario))
     data = summary(result, scenario, files)
-    path = folder / "summary.json"
-    path.write_text(json.dumps(json_safe({**data, "files": {**files, "summary": str(path)}}), indent=2,
-                               allow_nan=False), encoding="utf-8")
-    return {**data, "files": {**files, "summary": str(path)}}
+    path = folder / SUMMARY
+    files["summary"] = str(path)
+    staged = folder / f"{SUMMARY}.part"
+    staged.write_text(json.dumps(json_safe({**data, "files": files}), indent=2, allow_nan=False), encoding="utf-8")
+    os.replace(staged, path)
+    written = {Path(name).resolve() for name in files.values()}
+    for name in previous.values() if isinstance(previous, dict) else ():
+        stale = Path(name)
+        if stale.resolve() not in written and stale.resolve().parent == folder.resolve() and stale.is_file():
+            stale.unlink()
+    return {**data, "files": files}

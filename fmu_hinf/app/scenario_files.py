@@ -33,7 +33,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.estimation import estimate_logm
 from ..core.options import DesignOptions
-from ..core.scenario import Scenario
+from ..core.scenario import BUILT_IN, Scenario
 from ..core.signals import SIGNALS, parse_signal, signal_to_spec
 from ..core.systems import Plant
 from ..core.validation import as_matrix, as_number, as_positive
@@ -255,14 +255,14 @@ def load_scenario(name_or_path) -> Scenario:
     text = str(name_or_path)
     path = Path(text)
     if text in builtin_scenarios() and not path.exists():
-        return _load_file(BUILTIN_FOLDER / f"{text}.toml")
+        return _load_file(BUILTIN_FOLDER / f"{text}.toml", f"{BUILT_IN}{text}")
     if not path.is_file():
         raise InputError("scenario", f"{text!r} is neither a built-in scenario ({', '.join(builtin_scenarios())}) "
                                      "nor an existing file")
     return _load_file(path)
 
 
-def _load_file(path: Path) -> Scenario:
+def _load_file(path: Path, source: str | None = None) -> Scenario:
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
@@ -271,4 +271,5 @@ def _load_file(path: Path) -> Scenario:
         raise InputError("scenario", f"{str(path)!r} is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError("scenario", f"{str(path)!r} is not valid TOML: {exc}") from None
-    return scenario_from_dict(data, source=path)
+    scenario = scenario_from_dict(data, source=path)
+    return dataclasses.replace(scenario, source=source or str(path.resolve()))

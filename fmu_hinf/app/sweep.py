@@ -304,7 +304,7 @@ class _DesignFailed(Exception):
 
 def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "engine", scheduler: str = "local",
               workers: int = 2, folder: str = "fmu-build/sweep", native: bool = False, fmi: int = 2,
-              progress=None) -> list[dict]:
+              table=None, resume: bool = False, progress=None) -> list[dict]:
     """Run every task of ``grid`` × ``seeds`` and return the rows in task order.
 
     Parameters
@@ -326,6 +326,10 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
         Where the driver builds the FMU sets (cosim).
     native, fmi : bool, {2, 3}
         The cosim backend's FMUs: native C FMUs of this FMI version instead of the Python-source ones.
+    table : path, optional
+        A CSV that receives each row as its task finishes (see :class:`TableWriter`).
+    resume : bool
+        Keep the rows ``table`` already holds for tasks of this sweep and run only the others.
     progress : callable, optional
         Called with 1 after each finished task.
 
@@ -348,37 +352,55 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
     if backend == "cosim":
         from ..fmu.build import variant_name
         variant_name(native=native, fmi=fmi)  # a bad combination fails before any work
+    identity = sweep_identity(scenario, backend, native, fmi)
+    kept = []
+    if resume and table is not None:  # the rows of the earlier run that are tasks of this sweep, renumbered
+        index = {(point_key(task.parameters), task.seed): task for task in tasks}
+        for row in finished_rows(table, grid, identity):
+            task = index.pop((point_key({name: row[name] for name in grid}), row["seed"]), None)
+            if task is not None:
+                kept.append({**row, "task": task.index})
+        tasks = [task for task in tasks if (point_key(task.parameters), task.seed) in index]
+    writer = TableWriter(table, grid, identity, kept) if table is not None else None
+    rows = list(kept)
+
+    def finished(row: dict) -> None:
+        rows.append(row)
+        if writer is not None:
+            writer.add(row)
+        if progress:
+            progress(1)
+
+    if progress and kept:
+        progress(len(kept))
     build = lambda: (build_fmu_sets(scenario, tasks, folder, native=native, fmi=fmi)  # noqa: E731
-                     if backend == "cosim" else None)
+                     if backend == "cosim" and tasks else None)
     points = {point_key(task.parameters): task.parameters for task in tasks}
-    if scheduler == "serial":
-        fmu_sets = build()
-        designs = {key: design_point(data, parameters) for key, parameters in points.items()}
-        rows = []
-        for task in tasks:
-            rows.append(run_task(task, data, designs[point_key(task.parameters)], backend, fmu_sets))
-            if progress:
-                progress(1)
-        return rows
-    from distributed import as_completed
-    cluster = local_cluster(workers) if scheduler == "local" else None
+    cluster = None
     try:
-        with _client(cluster if cluster is not None else scheduler) as client:
-            fmu_sets = build()  # after connecting: an unreachable scheduler fails before the build
-            shared_data = client.scatter(data, broadcast=True)
-            shared_sets = client.scatter(fmu_sets, broadcast=True) if fmu_sets else None
-            designs = {key: client.submit(design_point, shared_data, parameters, pure=False)
-                       for key, parameters in points.items()}
-            futures = [client.submit(run_task, task, shared_data, designs[point_key(task.parameters)], backend,
-                                     shared_sets, pure=False) for task in tasks]
-            rows = []
-            for future in as_completed(futures):
-                rows.append(future.result())
-                if progress:
-                    progress(1)
+        if scheduler == "serial" or not tasks:
+            fmu_sets = build()
+            designs = {key: design_point(data, parameters) for key, parameters in points.items()}
+            for task in tasks:
+                finished(run_task(task, data, designs[point_key(task.parameters)], backend, fmu_sets))
+        else:
+            from distributed import as_completed
+            cluster = local_cluster(workers) if scheduler == "local" else None
+            with _client(cluster if cluster is not None else scheduler) as client:
+                fmu_sets = build()  # after connecting: an unreachable scheduler fails before the build
+                shared_data = client.scatter(data, broadcast=True)
+                shared_sets = client.scatter(fmu_sets, broadcast=True) if fmu_sets else None
+                designs = {key: client.submit(design_point, shared_data, parameters, pure=False)
+                           for key, parameters in points.items()}
+                futures = [client.submit(run_task, task, shared_data, designs[point_key(task.parameters)],
+                                         backend, shared_sets, pure=False) for task in tasks]
+                for future in as_completed(futures):
+                    finished(future.result())
     finally:
         if cluster is not None:
             cluster.close()
+        if writer is not None:
+            writer.close()
     return sorted(rows, key=lambda row: row["task"])
 
 
@@ -397,16 +419,85 @@ def summarise(rows: list[dict], grid: dict) -> list[dict]:
     return summary
 
 
+def _cell(value):
+    return repr(value) if isinstance(value, float) else value
+
+
 def write_table(rows: list[dict], path) -> Path:
-    """The tidy table: one row per task (CSV)."""
+    """The tidy table: one row per task (CSV), written aside and moved into place."""
     path = Path(path)
     columns = list(rows[0]) if rows else []
-    with open(path, "w", newline="") as handle:
+    staged = path.with_name(path.name + ".part")
+    with open(staged, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns)
         writer.writeheader()
         for row in rows:
-            writer.writerow({key: (repr(value) if isinstance(value, float) else value) for key, value in row.items()})
+            writer.writerow({key: _cell(value) for key, value in row.items()})
+    staged.replace(path)
     return path
+
+
+def table_columns(grid: dict) -> list[str]:
+    return ["task", *grid, "seed", *RESULT_COLUMNS]
+
+
+_COLUMN_TYPES = {"task": int, "seed": int, "feasible": lambda text: text == "True", "reason": str,
+                 **{name: float for name in MEASURES + TIMING_COLUMNS}, **PARAMETERS}
+
+
+def read_table(path, grid: dict) -> list[dict]:
+    """The rows of a table written for this grid, typed as :func:`run_task` returns them."""
+    with open(path, newline="", encoding="utf-8") as handle:
+        reader = csv.DictReader(handle)
+        if reader.fieldnames != table_columns(grid):
+            raise InputError("resume", f"{path} has the columns {reader.fieldnames}, not those of this grid "
+                                       f"({table_columns(grid)}); run without --resume")
+        return [{name: _COLUMN_TYPES[name](text) for name, text in row.items()} for row in reader]
+
+
+class TableWriter:
+    """The table written as tasks finish, each row flushed at once: an interrupted sweep keeps what it finished.
+
+    A sidecar ``.json`` names what the rows were made for (the scenario, the backend, the FMUs), so that
+    ``--resume`` never mixes rows of another sweep into this one.
+    """
+
+    def __init__(self, path, grid: dict, identity: dict, rows: list[dict] = ()):
+        self.path, self.columns = Path(path), table_columns(grid)
+        self.path.with_suffix(".json").write_text(json.dumps(identity, sort_keys=True), encoding="utf-8")
+        self.handle = open(self.path, "w", newline="", encoding="utf-8")
+        self.writer = csv.DictWriter(self.handle, fieldnames=self.columns)
+        self.writer.writeheader()
+        for row in rows:
+            self.add(row)
+
+    def add(self, row: dict) -> None:
+        self.writer.writerow({key: _cell(value) for key, value in row.items()})
+        self.handle.flush()
+
+    def close(self) -> None:
+        self.handle.close()
+
+
+def sweep_identity(scenario: Scenario, backend: str, native: bool, fmi: int) -> dict:
+    """What a sweep's rows depend on besides their own parameters and seed."""
+    return {"scenario": scenario_key(scenario), "backend": backend,
+            "fmus": None if backend == "engine" else ("native", fmi) if native else "python"}
+
+
+def finished_rows(path, grid: dict, identity: dict) -> list[dict]:
+    """The rows of an earlier run of the same sweep in ``path`` (none if there is no table)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    try:
+        previous = json.loads(path.with_suffix(".json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        previous = None
+    if previous != identity:
+        raise InputError("resume", f"{path} holds the rows of another sweep (another scenario, backend or FMUs); "
+                                   f"run without --resume, or give another folder")
+    return read_table(path, grid)
 
 
 def write_plots(rows: list[dict], grid: dict, folder) -> list[str]:

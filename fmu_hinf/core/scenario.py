@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +22,9 @@ from .validation import as_increasing, as_matrix, as_positive, as_seed, as_squar
 
 MAX_STEPS = 1_000_000
 """The most communication steps from t0 to Tf a scenario may take."""
+
+BUILT_IN = "built-in "
+"""How :attr:`Scenario.source` begins for a built-in scenario (``built-in example1``)."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,9 @@ class Scenario:
     design : DesignOptions
     paper : dict
         Values the paper reports (for reproduction checks), if any.
+    source : str
+        Where the scenario came from: ``built-in NAME``, a file's absolute path, or empty (made in code). It names
+        the default output folders and tells whose results a folder holds; it takes no part in equality.
     """
 
     name: str
@@ -74,6 +81,7 @@ class Scenario:
     scheme: str = SCHEME.default
     design: DesignOptions = field(default_factory=DesignOptions)
     paper: dict = field(default_factory=dict)
+    source: str = field(default="", compare=False)
 
     def __post_init__(self):
         n = self.plant.n
@@ -125,6 +133,14 @@ class Scenario:
     @property
     def n(self) -> int:
         return self.plant.n
+
+    @property
+    def folder_name(self) -> str:
+        """The name of the scenario's default output folders: its file's stem (two files that carry the same
+        ``name`` do not share folders), else its name."""
+        if self.source and not self.source.startswith(BUILT_IN):
+            return Path(self.source).stem
+        return self.name
 
     @property
     def t0(self) -> float:

@@ -35,6 +35,8 @@ from ..analysis.noise import exogenous_inputs
 from ..analysis.performance import rms, window_integrals
 from ..analysis.trajectory import Trajectory
 from ..core.errors import CosimulationError, InputError
+from ..core.interrupts import check as check_interrupts
+from ..core.interrupts import deferred_interrupts
 from ..core.scenario import Scenario
 from ..core.signals import SIGNALS
 from ..core.threads import single_threaded
@@ -110,10 +112,11 @@ class Master:
         self.scenario, self.fmus, self.exogenous = scenario, fmus, exogenous
         self.units = {}
         try:
-            for role, path in fmus.paths.items():
-                if role != "exogenous" or exogenous == "fmu":
-                    self.units[role] = Unit(path, role, logging_on=logging_on)
-        except Exception:
+            with deferred_interrupts():
+                for role, path in fmus.paths.items():
+                    if role != "exogenous" or exogenous == "fmu":
+                        self.units[role] = Unit(path, role, logging_on=logging_on)
+        except BaseException:  # an FMU that fails to load, or Ctrl-C: free the ones that did
             self.close()
             raise
         self.times = scenario.grid()
@@ -169,6 +172,7 @@ class Master:
         self._record["v"] = [position[(v_source, element)] for element in v_names]
         self._record["dW"] = position[("exogenous", "dW")] if "exogenous" in sources else None
 
+    @deferred_interrupts()
     def reset(self, scenario: Scenario | None = None) -> None:
         """Reset every FMU, ready to initialise again — for a new task on the same FMUs.
 
@@ -185,6 +189,7 @@ class Master:
             self.scenario = scenario
             self.times = scenario.grid()
 
+    @deferred_interrupts()
     def initialize(self, seed: int | None = None, parameters: dict | None = None) -> None:
         """Initialise every FMU; ``parameters`` maps a role to ``{name: value}`` set during initialization."""
         s = self.scenario
@@ -203,6 +208,7 @@ class Master:
                        if not s.worst_case]
             self.inputs = np.column_stack([inputs.dW[0]] + columns)
 
+    @deferred_interrupts()
     def close(self) -> None:
         for unit in self.units.values():
             unit.close()
@@ -229,6 +235,7 @@ class Master:
                 values.values[:] = outputs[gather]
                 write(values.buffer)
 
+    @deferred_interrupts()
     def run(self, *, ordering: str = "gauss-seidel", start: int = 0, stop: int | None = None,
             record: Trajectory | None = None, T1: float | None = None, progress=None) -> tuple[Trajectory, list]:
         """Step grid points ``start … stop`` (default: all) and record each one.
@@ -249,6 +256,7 @@ class Master:
         # every point's outputs in one row; the trajectory's signals are columns of it, taken after the run
         history = np.empty((max(stop - start, 0), outputs.size))
         for k in range(start, stop):
+            check_interrupts()  # between two steps: no FMU is in the middle of a call
             t, h = times[k], times[k + 1] - times[k]
             if self.inputs is not None:
                 outputs[exogenous] = self.inputs[k]
@@ -289,13 +297,16 @@ class Master:
             trajectory.x[0, -1], trajectory.xr[0, -1] = outputs[record_at["x"]], outputs[record_at["xr"]]
         return trajectory, switches
 
+    @deferred_interrupts()
     def save_states(self) -> dict:
         return {role: unit.save_state() for role, unit in self.units.items()}
 
+    @deferred_interrupts()
     def restore_states(self, states: dict) -> None:
         for role, data in states.items():
             self.units[role].restore_state(data)
 
+    @deferred_interrupts()
     def controller_summary(self) -> dict:
         """The controller's design outputs (Âr, gains, certificate margins, ρ of K3), matrices as lists of rows."""
         unit = self.units["controller"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -33,14 +34,20 @@ def write_csv(path, trajectory: Trajectory, scenario: Scenario) -> Path:
                              held(trajectory.v[0])])
     path = Path(path)
     header = ",".join(f'"{name}"' for name in csv_columns(scenario))
-    np.savetxt(path, table, delimiter=",", header=header, comments="", fmt="%.17g")
+    # each number in its shortest form that reads back as the same double; written aside, then moved into
+    # place, so an interrupted run never leaves half a file
+    lines = [header] + [",".join(repr(value) for value in row) for row in table.tolist()]
+    staged = path.with_name(path.name + ".part")
+    staged.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    os.replace(staged, path)
     return path
 
 
 def summary(result: Cosimulation, scenario: Scenario, files: dict | None = None) -> dict:
     """The JSON summary of a run."""
     return {
-        "scenario": scenario.name, "title": scenario.title, "fmus": result.variant, "seed": result.seed,
+        "scenario": scenario.name, "source": scenario.source, "title": scenario.title, "fmus": result.variant,
+        "seed": result.seed,
         "ordering": result.ordering, "exogenous": result.exogenous, "stage_rms_e": result.stage_rms_e(), "switches": result.switches,
         **result.controller, "fork": result.fork, "wall_time": result.wall_time, "steps": result.steps,
         "steps_per_second": result.steps_per_second, "files": files or {},

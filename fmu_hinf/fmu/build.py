@@ -189,8 +189,21 @@ def variant_name(*, native: bool = False, fmi: int = 2, plain: bool = False) -> 
 
 
 def default_folder(scenario: Scenario, variant: str) -> Path:
-    """``fmu-build/NAME`` for the Python-source FMUs, ``fmu-build/NAME-native-fmi2`` and so on for the others."""
-    return DEFAULT_FOLDER / (scenario.name if variant.startswith("python") else f"{scenario.name}-{variant}")
+    """``fmu-build/NAME`` for the Python-source FMUs, ``fmu-build/NAME-native-fmi2`` and so on for the others
+    (NAME: :attr:`~fmu_hinf.core.scenario.Scenario.folder_name`)."""
+    name = scenario.folder_name
+    return DEFAULT_FOLDER / (name if variant.startswith("python") else f"{name}-{variant}")
+
+
+def _check_owner(folder: Path, scenario: Scenario) -> None:
+    """Refuse to build into a folder that holds another scenario's FMUs (by the manifest's source)."""
+    try:
+        owner = json.loads((folder / MANIFEST).read_text(encoding="utf-8")).get("source", "")
+    except (OSError, ValueError, AttributeError):
+        return
+    if owner and scenario.source and owner != scenario.source:
+        raise BuildError(f"fmus: {folder} holds the FMUs of another scenario ({owner}); choose another folder, "
+                         f"or remove that one")
 
 
 def _digest(role: str, config: dict, variant: str) -> str:
@@ -267,6 +280,9 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
     """
     variant = variant_name(native=native, fmi=fmi, plain=plain)
     folder = Path(folder) if folder is not None else default_folder(scenario, variant)
+    if folder.exists() and not folder.is_dir():
+        raise BuildError(f"fmus: {folder} is a file, not a folder")
+    _check_owner(folder, scenario)
     folder.mkdir(parents=True, exist_ok=True)
     configs = slave_configs(scenario)
     digests = {role: _digest(role, configs[role], variant) for role in INTERFACES}
@@ -291,7 +307,7 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
             shutil.copyfile(path, staged)
             os.replace(staged, target)
             paths[role] = target
-    manifest = {"scenario": scenario.name, "variant": variant, "fmus": {
+    manifest = {"scenario": scenario.name, "source": scenario.source, "variant": variant, "fmus": {
         role: {"file": path.name, "digest": digests[role], "sha256": file_hash(path)} for role, path in paths.items()}}
     staged = folder / f"{MANIFEST}.part"
     staged.write_text(json.dumps(manifest, indent=2), encoding="utf-8")

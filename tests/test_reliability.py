@@ -1,0 +1,197 @@
+"""Nothing lost, nothing silently wrong: interrupts, output folders, tables that survive, faithful numbers.
+
+Each test names a defect a user ran into; it failed before the fix.
+"""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmu_hinf.app.scenario_files import BUILTIN_FOLDER
+
+CLI = [sys.executable, "-m", "fmu_hinf"]
+
+
+def start(arguments, cwd, **environment):
+    return subprocess.Popen(CLI + arguments, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **environment})
+
+
+def wait_for_line(process, text: str, timeout: float = 300.0) -> list[str]:
+    """Read stderr until a line contains ``text`` (the progress lines a run without a terminal prints)."""
+    lines, deadline = [], time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = process.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"no line with {text!r} in {lines}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum, status", [(signal.SIGINT, 130), (signal.SIGINT, 130), (signal.SIGINT, 130),
+                                            (signal.SIGTERM, 143)])
+def test_an_interrupted_cosimulation_ends_with_one_line_and_the_shells_status(built, tmp_path, signum, status):
+    # Ctrl-C used to land inside a Python-source slave: "Fatal py exception", a traceback, and in 2 of 3 tries a
+    # segmentation fault at exit
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    process = start(["run", "example3", "--fmus", str(built["example3"].folder), "--no-plots", "-o", "out"], tmp_path,
+                    TMPDIR=str(scratch))
+    wait_for_line(process, "co-simulation: 10%")
+    process.send_signal(signum)
+    _, rest = process.communicate(timeout=120)
+    assert process.returncode == status, rest
+    assert rest.strip().splitlines()[-1] == f"fmu-hinf: interrupted ({signal.Signals(signum).name})"
+    assert "Traceback" not in rest and "Fatal" not in rest
+    assert list(scratch.iterdir()) == []  # every extracted FMU removed
+    assert not (tmp_path / "out" / "trajectory.csv").exists()  # nothing half-written
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_keeps_its_finished_rows_and_resume_runs_only_the_others(tmp_path):
+    arguments = ["sweep", "example3", "--grid", "rho=0.8,1.0,1.2", "--seeds", "4", "--scheduler", "serial",
+                 "--no-plots", "-o", "out"]
+    process = start(arguments, tmp_path)
+    wait_for_line(process, "(4/12 tasks")
+    process.send_signal(signal.SIGINT)
+    _, rest = process.communicate(timeout=120)
+    assert process.returncode == 130 and "--resume runs the others" in rest
+    with open(tmp_path / "out" / "sweep.csv", newline="") as handle:
+        kept = list(csv.DictReader(handle))
+    assert 4 <= len(kept) < 12
+    resumed = subprocess.run(CLI + arguments + ["--resume"], cwd=tmp_path, capture_output=True, text=True,
+                             timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    fresh = subprocess.run(CLI + arguments[:-1] + ["fresh"], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=300)
+    assert fresh.returncode == 0, fresh.stderr
+
+    def table(folder):
+        with open(tmp_path / folder / "sweep.csv", newline="") as handle:
+            return [{key: value for key, value in row.items() if key not in ("design_time", "wall_time")}
+                    for row in csv.DictReader(handle)]
+    assert table("out") == table("fresh")  # the kept rows and the rest: the sweep as if it had not stopped
+    assert {row["task"]: row for row in table("out")}[kept[0]["task"]]["rms_e_3"] == kept[0]["rms_e_3"]
+
+
+def test_resume_refuses_the_table_of_another_sweep(scenarios, tmp_path):
+    from fmu_hinf.app.sweep import run_sweep
+    from fmu_hinf.core.errors import InputError
+    table = tmp_path / "sweep.csv"
+    run_sweep(scenarios["example1"], {"rho": [0.9]}, 2, scheduler="serial", table=table)
+    done = []
+    rows = run_sweep(scenarios["example1"], {"rho": [0.9]}, 3, scheduler="serial", table=table, resume=True,
+                     progress=done.append)
+    assert [row["seed"] for row in rows] == [1, 2, 3] and done == [2, 1]  # two kept, one run
+    with pytest.raises(InputError) as info:
+        run_sweep(scenarios["example2"], {"rho": [0.9]}, 2, scheduler="serial", table=table, resume=True)
+    assert info.value.field == "resume" and "another sweep" in info.value.reason
+
+
+def test_a_copied_scenario_file_keeps_out_of_the_builtins_folders(tmp_path):
+    # a copy of example1.toml keeps name = "example1"; it used to write into results/example1 and fmu-build/example1
+    shutil.copyfile(BUILTIN_FOLDER / "example1.toml", tmp_path / "mine.toml")
+    for scenario in ("example1", "mine.toml"):
+        done = subprocess.run(CLI + ["run", scenario, "--no-plots", "--native"], cwd=tmp_path, capture_output=True,
+                              text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+    assert json.loads((tmp_path / "results" / "mine" / "summary.json").read_text())["scenario"] == "example1"
+    assert (tmp_path / "fmu-build" / "mine-native-fmi2" / "build.json").exists()
+    owners = {json.loads((tmp_path / "results" / name / "summary.json").read_text())["source"]
+              for name in ("example1", "mine")}
+    assert owners == {"built-in example1", str((tmp_path / "mine.toml").resolve())}
+    # and a folder that holds another scenario's results is refused before any work
+    refused = subprocess.run(CLI + ["run", "mine.toml", "--native", "-o", "results/example1"], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2
+    assert "output: results/example1 holds the results of another scenario (built-in example1)" in refused.stderr
+
+
+def test_a_run_owns_its_folder_and_a_rerun_without_plots_leaves_no_old_figures(tmp_path):
+    for plots in ([], ["--no-plots"]):
+        done = subprocess.run(CLI + ["run", "example1", "--native", "-o", "out"] + plots, cwd=tmp_path,
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+    assert sorted(path.name for path in (tmp_path / "out").iterdir()) == ["summary.json", "trajectory.csv"]
+    (tmp_path / "out" / "notes.txt").write_text("mine")  # what the run did not write, it leaves alone
+    subprocess.run(CLI + ["run", "example1", "--native", "-o", "out", "--no-plots"], cwd=tmp_path, check=True,
+                   capture_output=True, timeout=600)
+    assert (tmp_path / "out" / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("arguments", [["run", "example1", "-o", "a-file"], ["sweep", "example1", "-o", "a-file"],
+                                       ["build", "example1", "--native", "-o", "a-file"]])
+def test_a_bad_output_path_is_refused_before_the_work_starts(tmp_path, arguments):
+    (tmp_path / "a-file").write_text("")
+    started = time.perf_counter()
+    done = subprocess.run(CLI + arguments, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode in (1, 2) and "a-file is a file, not a folder" in done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "fmu-build").exists()
+    assert time.perf_counter() - started < 60  # refused up front, not after a co-simulation
+
+
+def test_the_csv_writes_each_number_in_its_shortest_round_trip_form(scenarios, tmp_path):
+    from fmu_hinf.analysis.engine import simulate
+    from fmu_hinf.cosim.results import write_csv
+    run = simulate(scenarios["example1"], 1)
+    path = write_csv(tmp_path / "t.csv", run, scenarios["example1"])
+    rows = list(csv.reader(path.read_text().splitlines()))
+    assert rows[2][0] == "0.01" and rows[1][0] == "0.0"  # not 0.010000000000000000208
+    values = np.array([[float(cell) for cell in row] for row in rows[1:]])
+    assert np.array_equal(values[:, 1], run.x[0, :, 0])  # and every one reads back as the same double
+
+
+@pytest.mark.slow
+def test_the_summary_keeps_matrices_two_dimensional_for_one_state(built, scenarios, tmp_path):
+    from fmu_hinf.app.reports import write_results
+    from fmu_hinf.cosim.master import run_cosimulation
+    data = write_results(tmp_path, run_cosimulation(scenarios["example1"], built["example1"]), scenarios["example1"],
+                         plots=False)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    for name in ("Ar_hat", "K2", "K3"):
+        assert np.asarray(saved[name]).ndim == 2 and np.asarray(data[name]).ndim == 2, name
+
+
+def test_designs_and_trajectories_do_not_depend_on_the_blas_thread_count(tmp_path):
+    # multithreaded OpenBLAS moved results in the 7th digit (and took 13x longer under load)
+    outputs = []
+    for threads in ("1", "2"):
+        script = ("import json, fmu_hinf; s = fmu_hinf.load_scenario('example3'); d = fmu_hinf.design_scenario(s); "
+                  "r = fmu_hinf.simulate(s, 4); print(json.dumps([d.K2.tolist(), d.K3.tolist(), r.x.tolist()]))")
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600,
+                              env={**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads})
+        assert done.returncode == 0, done.stderr
+        outputs.append(done.stdout)
+    assert outputs[0] == outputs[1]
+
+
+@pytest.mark.slow
+def test_an_estimation_warning_inside_the_controller_goes_through_the_fmi_logger(every_variant, scenarios):
+    # two identical samples make Xr Xr' singular for n = 3 (rank 2): Theorem 1 warns; a host must see it as an
+    # FMI warning, not as text on its stderr
+    from fmu_hinf.cosim.unit import Unit
+    scenario = scenarios["example2"]
+    times = scenario.grid()
+    with Unit(every_variant["example2"]["controller"], "rank") as unit:
+        unit.initialize(0.0)
+        for k in range(int(np.searchsorted(times, scenario.tN)) + 1):
+            unit.set("x", np.zeros(3))
+            unit.set("xr", [1.0, 1.0, 1.0])
+            try:
+                unit.do_step(times[k], times[k + 1] - times[k])
+            except Exception:  # noqa: BLE001 - the design may fail after the warning; the warning is the point
+                break
+        warnings = [m for m in unit.messages if m.status == 1]
+    assert any("rank" in m.text for m in warnings), [m.text for m in unit.messages]
