@@ -25,6 +25,14 @@ def variable_name(variable) -> str:
     return f"`{variable.name}[{','.join(variable.shape)}]`" if variable.shape else f"`{variable.name}`"
 
 
+def unit_text(variable) -> str:
+    """The unit column: a fixed unit, or the scenario's ``[units]`` entry the variable takes its unit from."""
+    if variable.unit or not variable.signal:
+        return variable.unit or ""
+    entry = {"xr": "x", "v": "v1 = v2 = v3"}.get(variable.signal, variable.signal)
+    return f"`[units]` {entry}"
+
+
 def tables() -> str:
     lines = ["Dimensions: " + ", ".join(f"`{name}`" for name in DIMENSIONS)
              + " (n states, nu controls, nv1/nv2/nv3 disturbance components, nv = nv1 + nv2 + nv3, n2 = 2n, "
@@ -37,7 +45,7 @@ def tables() -> str:
             if variable.depends_on:
                 description += f" (direct feedthrough from {', '.join(variable.depends_on)})"
             lines.append(f"| {variable_name(variable)} | {variable.causality} | {variable.type} | "
-                         f"{variable.fmi_variability} | {variable.unit or ''} | {description} |")
+                         f"{variable.fmi_variability} | {unit_text(variable)} | {description} |")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 

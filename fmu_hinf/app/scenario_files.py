@@ -33,7 +33,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.estimation import estimate_logm
 from ..core.options import DesignOptions
-from ..core.scenario import BUILT_IN, Scenario
+from ..core.scenario import BUILT_IN, UNIT_SIGNALS, Scenario
 from ..core.signals import SIGNALS, parse_signal, signal_to_spec
 from ..core.systems import Plant
 from ..core.validation import as_matrix, as_number, as_positive
@@ -45,7 +45,7 @@ else:  # pragma: no cover
 
 LAYOUT = {
     "": ("name", "title", "rho", "seed", "plant", "reference", "weights", "observation", "stages", "simulation",
-         "disturbances", "design", "paper"),
+         "disturbances", "design", "units", "paper"),
     "plant": ("A", "B", "B1", "A1", "B2", "x0"),
     "reference": ("B3", "Ar", "replay"),
     "weights": ("Q", "R"),
@@ -54,6 +54,7 @@ LAYOUT = {
     "simulation": ("scheme",),
     "disturbances": SIGNALS,
     "design": tuple(DesignOptions.__dataclass_fields__),
+    "units": UNIT_SIGNALS,
 }
 """Every table of the layout and the keys it may hold (``paper`` is free-form)."""
 
@@ -193,7 +194,7 @@ def scenario_from_dict(data: dict, *, source: Path | None = None) -> Scenario:
         Q=weights["Q"], R=weights["R"], rho=data["rho"],
         times=times, Xr=samples, T1=stages["T1"], Tf=stages["Tf"], h=stages["h"],
         disturbances=disturbances, seed=data.get("seed", 0), scheme=simulation.get("scheme", "milstein"),
-        design=options, paper=_table(data, "paper"),
+        design=options, paper=_table(data, "paper"), units=_table(data, "units"),
     )
 
 
@@ -211,6 +212,7 @@ def scenario_to_dict(scenario: Scenario) -> dict:
         "simulation": {"scheme": scenario.scheme},
         "disturbances": {name: signal_to_spec(signal) for name, signal in scenario.disturbances.items()},
         "design": dataclasses.asdict(scenario.design),
+        **({"units": dict(scenario.units)} if scenario.units else {}),
         **({"paper": scenario.paper} if scenario.paper else {}),
     }
 

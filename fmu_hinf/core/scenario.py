@@ -8,6 +8,7 @@ it is built. Scenario *files* (TOML) and the built-in examples are read by
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +26,11 @@ MAX_STEPS = 1_000_000
 
 BUILT_IN = "built-in "
 """How :attr:`Scenario.source` begins for a built-in scenario (``built-in example1``)."""
+
+UNIT_SIGNALS = ("x", "u", "v1", "v2", "v3")
+"""The signals a scenario may give a unit; xr and e = x − xr are in the unit of x (time is always in s)."""
+
+_UNIT_NAME = re.compile(r"[^\s\"'<>&]{1,32}")
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,9 @@ class Scenario:
     design : DesignOptions
     paper : dict
         Values the paper reports (for reproduction checks), if any.
+    units : dict
+        ``{signal: unit}`` for signals of :data:`UNIT_SIGNALS` (``{"x": "m", "u": "N"}``): declared on the FMU
+        variables, written beside the CSV and on the figures' axes. A signal without one has no unit.
     source : str
         Where the scenario came from: ``built-in NAME``, a file's absolute path, or empty (made in code). It names
         the default output folders and tells whose results a folder holds; it takes no part in equality.
@@ -81,6 +90,7 @@ class Scenario:
     scheme: str = SCHEME.default
     design: DesignOptions = field(default_factory=DesignOptions)
     paper: dict = field(default_factory=dict)
+    units: dict = field(default_factory=dict)
     source: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -115,6 +125,7 @@ class Scenario:
                                          f"steps; at most {MAX_STEPS:,} (every run keeps every step)")
         SCHEME.check(self.scheme)
         set_("seed", as_seed("seed", self.seed))
+        set_("units", _checked_units(self.units))
         if not isinstance(self.design, DesignOptions):
             raise InputError("design", f"must be DesignOptions, got {type(self.design).__name__}")
         expected = dict(zip(SIGNALS, (self.plant.nv1, self.plant.nv2, self.B3.shape[1])))
@@ -141,6 +152,16 @@ class Scenario:
         if self.source and not self.source.startswith(BUILT_IN):
             return Path(self.source).stem
         return self.name
+
+    def unit(self, signal: str) -> str | None:
+        """The unit of a signal (``x``, ``xr``, ``e``, ``u``, ``v1`` …; ``v`` = [v1; v2; v3] when all three share
+        one), or None."""
+        if signal in ("xr", "e"):
+            signal = "x"
+        if signal == "v":
+            shared = {self.units.get(name) for name in SIGNALS}
+            return shared.pop() if len(shared) == 1 else None
+        return self.units.get(signal)
 
     @property
     def t0(self) -> float:
@@ -180,3 +201,16 @@ class Scenario:
         if design_changes:
             changes["design"] = dataclasses.replace(self.design, **design_changes)
         return dataclasses.replace(self, **changes)
+
+
+def _checked_units(units) -> dict:
+    if not isinstance(units, dict):
+        raise InputError("units", f"must be a table of signal = \"unit\", got {units!r}")
+    for signal, unit in units.items():
+        if signal not in UNIT_SIGNALS:
+            raise InputError(f"units.{signal}", f"unknown signal; units may be given for {', '.join(UNIT_SIGNALS)} "
+                                                "(xr and e share the unit of x, time is in s)")
+        if not isinstance(unit, str) or not _UNIT_NAME.fullmatch(unit):
+            raise InputError(f"units.{signal}", f"must be a unit name of 1 to 32 characters without spaces, quotes "
+                                                f"or <>&, got {unit!r}")
+    return dict(units)

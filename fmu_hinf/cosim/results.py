@@ -22,6 +22,16 @@ def csv_columns(scenario: Scenario) -> list[str]:
             + ["stage", "dW"] + [name for signal in SIGNALS for name in names(signal, scenario.disturbances[signal].size)])
 
 
+def csv_units(scenario: Scenario) -> dict[str, str]:
+    """``{column: unit}`` for the CSV's columns that have one: time in s, the signals as the scenario says."""
+    units = {"time": "s"}
+    for column in csv_columns(scenario)[1:]:
+        unit = scenario.unit(column.split("[", 1)[0])
+        if unit:
+            units[column] = unit
+    return units
+
+
 def write_csv(path, trajectory: Trajectory, scenario: Scenario) -> Path:
     """One path of a trajectory in the FMI cross-check CSV layout (``fmpy.util.read_csv`` reads it).
 
@@ -50,6 +60,6 @@ def summary(result: Cosimulation, scenario: Scenario, files: dict | None = None)
         "seed": result.seed,
         "ordering": result.ordering, "exogenous": result.exogenous, "stage_rms_e": result.stage_rms_e(), "switches": result.switches,
         **result.controller, "fork": result.fork, "wall_time": result.wall_time, "steps": result.steps,
-        "steps_per_second": result.steps_per_second, "files": files or {},
+        "steps_per_second": result.steps_per_second, "files": files or {}, "units": csv_units(scenario),
         "warnings": [m.text for m in result.messages if m.status >= 1],
     }

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
+from xml.etree import ElementTree
 
 import numpy as np
 
@@ -42,6 +43,13 @@ DIMENSIONS: dict[str, Callable] = {
     "samples": lambda s: int(s.times.size),
 }
 """The dimension names a variable's shape may use, and how a scenario fixes them."""
+
+SI_BASES = {"s": {"s": "1"}, "m": {"m": "1"}, "kg": {"kg": "1"}, "A": {"A": "1"}, "K": {"K": "1"},
+            "mol": {"mol": "1"}, "cd": {"cd": "1"}, "rad": {"rad": "1"}, "N": {"kg": "1", "m": "1", "s": "-2"},
+            "m/s": {"m": "1", "s": "-1"}, "rad/s": {"rad": "1", "s": "-1"}, "V": {"kg": "1", "m": "2", "s": "-3",
+                                                                                  "A": "-1"}}
+"""SI base-unit exponents of the units a model description can state exactly; any other unit a scenario
+names is declared without a BaseUnit (FMI allows that: the unit is then known by name only)."""
 
 CAUSALITIES = ("parameter", "input", "output")
 TYPES = ("Real", "Integer", "Boolean")
@@ -69,6 +77,10 @@ class Variable:
     option : str, optional
         The :data:`~fmu_hinf.core.options.CHOICES` entry an Integer parameter codes.
     unit : str, optional
+        A unit the variable always has (``s`` for times).
+    signal : str, optional
+        The scenario signal whose unit the variable carries (``x``, ``u``, ``v1`` …, see
+        :meth:`~fmu_hinf.core.scenario.Scenario.unit`).
     summary : bool
         An output that describes the design (reported by the master).
     """
@@ -83,6 +95,7 @@ class Variable:
     depends_on: tuple = ()
     option: str | None = None
     unit: str | None = None
+    signal: str | None = None
     summary: bool = False
 
     def __post_init__(self):
@@ -115,6 +128,10 @@ class Variable:
 
     def dimensions(self, sizes: dict) -> tuple[int, ...]:
         return tuple(sizes[dimension] for dimension in self.shape)
+
+    def unit_in(self, scenario) -> str | None:
+        """The variable's unit in a scenario, or None."""
+        return self.unit or (scenario.unit(self.signal) if self.signal else None)
 
 
 @dataclass(frozen=True)
@@ -158,6 +175,10 @@ class Interface:
         """True when some output depends directly on an input."""
         return any(v.depends_on for v in self.variables)
 
+    def units(self, scenario) -> dict[str, str]:
+        """``{variable: unit}`` for the variables that have one in a scenario."""
+        return {v.name: v.unit_in(scenario) for v in self.variables if v.unit_in(scenario)}
+
     def start_values(self, scenario) -> dict:
         """Every variable's start value for a scenario, as arrays of the variable's shape."""
         sizes = dimensions(scenario)
@@ -182,6 +203,16 @@ class Interface:
 def dimensions(scenario) -> dict[str, int]:
     """The sizes of every dimension name for a scenario."""
     return {name: int(size(scenario)) for name, size in DIMENSIONS.items()}
+
+
+def unit_definitions(units) -> ElementTree.Element:
+    """The ``UnitDefinitions`` element (FMI 2.0 and 3.0 alike) declaring each unit once."""
+    definitions = ElementTree.Element("UnitDefinitions")
+    for unit in sorted(set(units)):
+        declared = ElementTree.SubElement(definitions, "Unit", name=unit)
+        if unit in SI_BASES:
+            ElementTree.SubElement(declared, "BaseUnit", **SI_BASES[unit])
+    return definitions
 
 
 def element_names(name: str, shape: tuple[int, ...]) -> list[tuple[str, tuple]]:
@@ -220,13 +251,15 @@ def _observation_times(description: str) -> Variable:
 
 PLANT = Interface("plant", "StochasticPlant", "Linear Ito plant dx = (Ax + Bu + B1 v1)dt + (A1 x + B2 v2)dW", (
     *_plant_model(),
-    Variable("x0", ("n",), "Real", "parameter", "initial state x(t0)", lambda s: s.plant.x0),
+    Variable("x0", ("n",), "Real", "parameter", "initial state x(t0)", lambda s: s.plant.x0, signal="x"),
     Variable("scheme", (), "Integer", "parameter", "SDE scheme", lambda s: SCHEME.code(s.scheme), option="scheme"),
-    Variable("u", ("nu",), "Real", "input", "control u, held over the coming step", _zero),
-    Variable("v1", ("nv1",), "Real", "input", "drift disturbance v1, held over the coming step", _zero),
-    Variable("v2", ("nv2",), "Real", "input", "diffusion disturbance v2, held over the coming step", _zero),
+    Variable("u", ("nu",), "Real", "input", "control u, held over the coming step", _zero, signal="u"),
+    Variable("v1", ("nv1",), "Real", "input", "drift disturbance v1, held over the coming step", _zero,
+             signal="v1"),
+    Variable("v2", ("nv2",), "Real", "input", "diffusion disturbance v2, held over the coming step", _zero,
+             signal="v2"),
     Variable("dW", (), "Real", "input", "Brownian increment W(t+h) - W(t) over the coming step, N(0, h)", _zero),
-    Variable("x", ("n",), "Real", "output", "plant state x", lambda s: s.plant.x0),
+    Variable("x", ("n",), "Real", "output", "plant state x", lambda s: s.plant.x0, signal="x"),
 ))
 
 REFERENCE = Interface("reference", "ReferenceTrajectory",
@@ -234,14 +267,16 @@ REFERENCE = Interface("reference", "ReferenceTrajectory",
     Variable("Ar", ("n", "n"), "Real", "parameter", "true reference matrix Ar (unknown to the controller)",
              lambda s: s.Ar_true),
     Variable("B3", ("n", "nv3"), "Real", "parameter", "reference disturbance matrix B3", lambda s: s.B3),
-    Variable("xr0", ("n",), "Real", "parameter", "initial reference state xr(t0)", lambda s: s.xr0),
+    Variable("xr0", ("n",), "Real", "parameter", "initial reference state xr(t0)", lambda s: s.xr0, signal="xr"),
     Variable("replay", (), "Boolean", "parameter", "replay the observed samples up to tN (linear between sample "
                                                    "times), then follow Ar", lambda s: s.replay),
     _observation_times("observation times t0 ... tN (replay only)"),
     Variable("Xr_obs", ("n", "samples"), "Real", "parameter", "observed reference samples, one column per "
-                                                             "observation time (replay only)", lambda s: s.Xr),
-    Variable("v3", ("nv3",), "Real", "input", "reference disturbance v3, held over the coming step", _zero),
-    Variable("xr", ("n",), "Real", "output", "reference state xr", lambda s: s.xr0),
+                                                             "observation time (replay only)", lambda s: s.Xr,
+             signal="xr"),
+    Variable("v3", ("nv3",), "Real", "input", "reference disturbance v3, held over the coming step", _zero,
+             signal="v3"),
+    Variable("xr", ("n",), "Real", "output", "reference state xr", lambda s: s.xr0, signal="xr"),
 ))
 
 
@@ -262,9 +297,9 @@ SOURCE = Interface("exogenous", "ExogenousSource", "Brownian increments and dist
     Variable("Tf", (), "Real", "parameter", "final time (an event of the grid)", lambda s: s.Tf, unit="s"),
     Variable("dW", (), "Real", "output", "Brownian increment over the step that starts now, N(0, step)", _zero),
     Variable("v1", ("nv1",), "Real", "output", "drift disturbance v1 (zero for the worst case: the controller's "
-                                               "v_worst)", _zero),
-    Variable("v2", ("nv2",), "Real", "output", "diffusion disturbance v2", _zero),
-    Variable("v3", ("nv3",), "Real", "output", "reference disturbance v3", _zero),
+                                               "v_worst)", _zero, signal="v1"),
+    Variable("v2", ("nv2",), "Real", "output", "diffusion disturbance v2", _zero, signal="v2"),
+    Variable("v3", ("nv3",), "Real", "output", "reference disturbance v3", _zero, signal="v3"),
 ), resources=_signal_specs)
 
 _FEEDTHROUGH = ("x", "xr")
@@ -297,11 +332,12 @@ CONTROLLER = Interface("controller", "HybridHinfController",
     Variable("P2_given", ("n2", "n2"), "Real", "parameter", "precomputed P2 for v_worst (use_given_gains; zero: "
                                                             "no v_worst)", _zero),
     Variable("P3_given", ("n2", "n2"), "Real", "parameter", "precomputed P3 for v_worst (use_given_gains)", _zero),
-    Variable("x", ("n",), "Real", "input", "measured plant state x", lambda s: s.plant.x0),
-    Variable("xr", ("n",), "Real", "input", "measured reference state xr", lambda s: s.xr0),
-    Variable("u", ("nu",), "Real", "output", "control u for the coming step", _zero, depends_on=_FEEDTHROUGH),
+    Variable("x", ("n",), "Real", "input", "measured plant state x", lambda s: s.plant.x0, signal="x"),
+    Variable("xr", ("n",), "Real", "input", "measured reference state xr", lambda s: s.xr0, signal="xr"),
+    Variable("u", ("nu",), "Real", "output", "control u for the coming step", _zero, depends_on=_FEEDTHROUGH,
+             signal="u"),
     Variable("v_worst", ("nv",), "Real", "output", "worst-case disturbance v* = [v1; v2; v3] for the coming step "
-                                                   "(zero in stage 1)", _zero, depends_on=_FEEDTHROUGH),
+                                                   "(zero in stage 1)", _zero, depends_on=_FEEDTHROUGH, signal="v"),
     # the rest change when the inputs complete a communication point (the samples at tN, the design), so they
     # depend on the inputs as u does
     Variable("stage", (), "Integer", "output", "stage: 1 = observe (u = 0), 2 = state feedback, 3 = error feedback",

@@ -24,7 +24,6 @@ import math
 import traceback
 import warnings
 from pathlib import Path
-from xml.etree import ElementTree
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -33,12 +32,10 @@ from pythonfmu.enums import Fmi2Status
 
 from ..core.grid import same_time
 from ..core.options import CHOICES
-from .interface import CONFIG_FILE, Interface, Variable, base_name, element_names
+from ..core.validation import LARGEST
+from .interface import CONFIG_FILE, Interface, Variable, base_name, element_names, unit_definitions
 
 __all__ = ["Fmi2Status", "GuardedSlave", "Rejected"]
-
-UNIT_BASES = {"s": {"s": "1"}}
-"""The SI base-unit exponents of every unit a variable table uses."""
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 PHASE_TEXT = {"instantiated": "instantiated", "initialization": "in initialization mode", "stepping": "stepping",
@@ -114,9 +111,9 @@ class GuardedSlave(Fmi2Slave):
                                f"ExitInitializationMode")
             if self.phase == "terminated":
                 raise Rejected(f"Set refused: the FMU is terminated; reset it first")
-            if dtype is float and not math.isfinite(value):
-                raise Rejected(f"{fmi_name} = {value!r} rejected: values must be finite; "
-                               f"{self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
+            if dtype is float and not (math.isfinite(value) and abs(value) <= LARGEST):
+                raise Rejected(f"{fmi_name} = {value!r} rejected: values must be finite and at most {LARGEST:g} in "
+                               f"magnitude; {self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
             if variable.option is not None and value not in range(1, len(CHOICES[variable.option].values) + 1):
                 raise Rejected(f"{fmi_name} = {value} rejected: choose one of {CHOICES[variable.option].legend()}")
             self.check_value(variable, index, value)
@@ -266,22 +263,17 @@ class GuardedSlave(Fmi2Slave):
         names = [variable.name for variable in self.vars.values()]
         # pythonfmu writes starts with 16 significant digits, which does not round-trip a double
         # (0.15000000000000002 became "0.15"); masters that apply the start values must get ours exactly
-        units = set()
+        units = self.config.get("units", {})
         for element, variable in zip(root.findall("ModelVariables/ScalarVariable"), self.vars.values()):
             real = element.find("Real")
             if real is not None and real.get("start") is not None:
                 real.set("start", repr(float(variable.getter())))
-            unit = self._table[base_name(variable.name)].unit
+            unit = units.get(base_name(variable.name))
             if real is not None and unit:
                 real.set("unit", unit)
-                units.add(unit)
         if units:  # FMI 2.0 orders UnitDefinitions right after the CoSimulation element
-            definitions = ElementTree.Element("UnitDefinitions")
-            for unit in sorted(units):
-                ElementTree.SubElement(ElementTree.SubElement(definitions, "Unit", name=unit), "BaseUnit",
-                                       **UNIT_BASES[unit])
             children = list(root)
-            root.insert(children.index(root.find("CoSimulation")) + 1, definitions)
+            root.insert(children.index(root.find("CoSimulation")) + 1, unit_definitions(units.values()))
         outputs = root.find("ModelStructure/Outputs")
         if outputs is not None:
             for unknown in outputs.findall("Unknown"):

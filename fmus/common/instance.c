@@ -179,9 +179,10 @@ Status instance_set(Instance *instance, int variable, int element, VariableType 
                      "ExitInitializationMode", info->name);
         return STATUS_ERROR;
     }
-    if (type == TYPE_REAL && !isfinite(value)) {
-        instance_log(instance, STATUS_DISCARD, "%s = %g rejected: values must be finite; %.17g is kept", info->name,
-                     value, instance->s.real[info->offset + element]);
+    if (type == TYPE_REAL && !(isfinite(value) && fabs(value) <= LARGEST_VALUE)) {
+        instance_log(instance, STATUS_DISCARD, "%s = %g rejected: values must be finite and at most %g in "
+                     "magnitude; %.17g is kept", info->name, value, LARGEST_VALUE,
+                     instance->s.real[info->offset + element]);
         return STATUS_DISCARD;
     }
     if (info->options && (value < 1 || value > info->options)) {
