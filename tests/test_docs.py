@@ -17,11 +17,13 @@ def code_blocks(path: Path, language: str) -> list[str]:
     return re.findall(rf"```{language}\n(.*?)```", path.read_text(encoding="utf-8"), flags=re.S)
 
 
-def test_the_six_documents_exist_and_the_readme_links_to_them():
+def test_the_documents_exist_and_the_readme_links_to_every_one():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    for name in ("theory", "scenario-files", "fmu-reference", "native-fmus", "interoperability", "performance"):
+    for name in ("theory", "scenario-files", "running", "fmu-reference", "native-fmus", "interoperability",
+                 "performance"):
         assert (ROOT / "docs" / f"{name}.md").is_file(), name
-        assert f"docs/{name}.md" in readme, name
+    for path in DOCUMENTS[1:]:
+        assert f"docs/{path.name}" in readme, path.name
 
 
 @pytest.mark.parametrize("path", DOCUMENTS, ids=lambda path: path.name)

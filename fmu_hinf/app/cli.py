@@ -20,6 +20,7 @@ from ..core.errors import EstimationWarning, FmuHinfError, InputError
 from ..core.jsonsafe import json_safe
 from ..core.options import ESTIMATOR, METHOD, SCHEME, THEOREM3
 from ..core.threads import single_threaded
+from .figures import ERROR_SCALES
 from .progress import progress
 from .scenario_files import builtin_scenarios, load_scenario
 
@@ -132,7 +133,7 @@ def _run(args) -> int:
     with progress(steps, "co-simulation", "step", quiet=args.json) as advance:
         result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
                                   logging_on=args.fmu_logging, progress=advance)
-    data = write_results(folder, result, scenario, plots=not args.no_plots)
+    data = write_results(folder, result, scenario, plots=not args.no_plots, error_scale=args.error_scale)
     if args.json:
         print_json(data)
         return 0
@@ -144,6 +145,9 @@ def _run(args) -> int:
           f"{data['steps']} steps in {data['wall_time']:.2f} s ({data['steps_per_second']:.0f} steps/s)")
     print("  stage switches: " + ", ".join(f"t = {s['time']:g} → {s['stage']}" for s in data["switches"]))
     print(f"  RMS |e| by stage: {rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}")
+    if data["ordering"] == "jacobi":
+        print("    (jacobi: the controller answers the previous point's inputs, so each stage and its RMS start\n"
+              "     one step after the schedule; the fork below uses the schedule's [T1, Tf], hence its stage-3 RMS)")
     print(f"  Ar_hat = {np.round(np.array(data['Ar_hat']), 4).tolist()}")
     print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
     print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
@@ -268,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--exogenous", choices=("master", "fmu"), default="master",
                      help="dW and disturbances from the master's generator or from the ExogenousSource FMU")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    run.add_argument("--error-scale", choices=ERROR_SCALES, default="linear",
+                     help="vertical axis of the |e| figure: linear, with each stage's RMS drawn over it "
+                          "(default), or log")
     run.add_argument("--fmu-logging", action="store_true", help="instantiate the FMUs with loggingOn")
     run.add_argument("--json", action="store_true", help="print the JSON summary instead of the table")
     run.set_defaults(handler=_run)

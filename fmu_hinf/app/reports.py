@@ -82,7 +82,8 @@ def results_folder(folder, scenario: Scenario, field: str = "output") -> Path:
     return folder
 
 
-def write_results(folder, result: Cosimulation, scenario: Scenario, *, plots: bool = True) -> dict:
+def write_results(folder, result: Cosimulation, scenario: Scenario, *, plots: bool = True,
+                  error_scale: str = "linear") -> dict:
     """CSV, figures and the JSON summary into ``folder``; returns the summary.
 
     A run owns its folder's outputs: what the previous run there wrote (its summary lists it) and this one
@@ -92,7 +93,7 @@ def write_results(folder, result: Cosimulation, scenario: Scenario, *, plots: bo
     previous = _previous_summary(folder).get("files", {})
     files = {"csv": str(write_csv(folder / "trajectory.csv", result.trajectory, scenario))}
     if plots:
-        files.update(write_figures(folder, result, scenario))
+        files.update(write_figures(folder, result, scenario, error_scale=error_scale))
     data = summary(result, scenario, files)
     path = folder / SUMMARY
     files["summary"] = str(path)

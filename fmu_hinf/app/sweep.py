@@ -500,31 +500,65 @@ def finished_rows(path, grid: dict, identity: dict) -> list[dict]:
     return read_table(path, grid)
 
 
+def _interval(sample: np.ndarray) -> tuple[float, float]:
+    """Mean and Student-t 95 % half-width over the seeds of one grid point (0 for a single seed)."""
+    from scipy.stats import t as student_t
+    if sample.size == 0:
+        return float("nan"), 0.0
+    if sample.size == 1:
+        return float(sample[0]), 0.0
+    return float(sample.mean()), float(student_t.ppf(0.975, sample.size - 1) * sample.std(ddof=1)
+                                       / np.sqrt(sample.size))
+
+
 def write_plots(rows: list[dict], grid: dict, folder) -> list[str]:
-    """Per swept parameter: mean per-stage RMS |e| over seeds (and the other parameters), Student-t 95 % intervals."""
+    """Per swept parameter: each stage's RMS |e| at every grid point, mean and 95 % interval over the seeds.
+
+    Points are never pooled over the other swept parameters: each combination of them is a line of its own.
+    A grid point where the design was infeasible is marked with a red ✕ on the axis (and named in the legend).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from scipy.stats import t as student_t
     files = []
     for name, values in grid.items():
-        figure, axis = plt.subplots(figsize=(6, 4))
-        positions = np.arange(len(values)) if not all(isinstance(v, float) for v in values) else np.array(values)
-        for stage in (1, 2, 3):
-            means, errors = [], []
-            for value in values:
-                sample = np.array([row[f"rms_e_{stage}"] for row in rows if row[name] == value and row["feasible"]])
-                means.append(sample.mean() if sample.size else np.nan)
-                errors.append(student_t.ppf(0.975, sample.size - 1) * sample.std(ddof=1) / np.sqrt(sample.size)
-                              if sample.size > 1 else 0.0)
-            axis.errorbar(positions, means, yerr=errors, marker="o", capsize=3, label=f"stage {stage}")
-        axis.set(xlabel=name, ylabel="RMS |e|", yscale="log", title=f"per-stage error vs {name} (95 % CI)")
-        if not all(isinstance(v, float) for v in values):
-            axis.set_xticks(positions, [str(v) for v in values])
-        axis.legend()
+        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+        position = {value: (float(value) if numeric else float(i)) for i, value in enumerate(values)}
+        others = [other for other in grid if other != name]
+        groups = sorted({tuple(row[other] for other in others) for row in rows}, key=str)
+        figure, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True, squeeze=False)
+        for stage, axis in zip((1, 2, 3), axes[0]):
+            marked = False
+            for g, group in enumerate(groups):
+                members = [row for row in rows if tuple(row[other] for other in others) == group]
+                tag = ", ".join(f"{other} = {value}" for other, value in zip(others, group)) or "all seeds"
+                means, errors, infeasible = [], [], []
+                for value in values:
+                    at = [row for row in members if row[name] == value]
+                    sample = np.array([row[f"rms_e_{stage}"] for row in at if row["feasible"]])
+                    mean, half = _interval(sample[np.isfinite(sample)])
+                    means.append(mean), errors.append(half)
+                    if any(not row["feasible"] for row in at):
+                        infeasible.append(position[value])
+                xs = [position[value] for value in values]
+                colour = plt.get_cmap("tab10")(g % 10)
+                axis.errorbar(xs, means, yerr=errors, marker="o", capsize=3, color=colour, label=tag)
+                if infeasible:
+                    axis.plot(infeasible, [0.0] * len(infeasible), "x", color="red", markersize=9, clip_on=False,
+                              transform=axis.get_xaxis_transform(),
+                              label=None if marked else "infeasible design (some seed)")
+                    marked = True
+            axis.set(xlabel=name, title=f"stage {stage}", yscale="log")
+            if not numeric:
+                axis.set_xticks([position[value] for value in values], [str(value) for value in values])
+        axes[0, 0].set_ylabel("RMS |e| (mean, 95 % interval over seeds)")
+        # feasibility is a property of the task, not of the stage: the first axes hold every label
+        figure.legend(*axes[0, 0].get_legend_handles_labels(), fontsize="small", loc="upper left",
+                      bbox_to_anchor=(1.0, 0.95))
+        figure.suptitle(f"RMS |e| by stage against {name}")
         figure.tight_layout()
         path = Path(folder) / f"sweep_{name}.png"
-        figure.savefig(path, dpi=110)
+        figure.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(figure)
         files.append(str(path))
     return files

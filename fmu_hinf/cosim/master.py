@@ -67,6 +67,8 @@ class Cosimulation:
     messages: list = field(default_factory=list)
     variant: str = "python"
     """Which FMUs ran (:attr:`fmu_hinf.fmu.interface.BuiltFmus.variant`)."""
+    stay: Trajectory | None = None
+    """With a fork: the continuation that stays in stage 2 after T1 (the same noise as :attr:`trajectory`)."""
 
     @property
     def steps_per_second(self) -> float:
@@ -363,7 +365,7 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
         k1 = int(np.searchsorted(times, scenario.T1))
         if not fork:
             trajectory, switches = master.run(ordering=ordering, progress=progress)
-            forked = None
+            forked = stay = None
         else:
             trajectory, switches = master.run(ordering=ordering, stop=k1, progress=progress)
             states = master.save_states()
@@ -380,7 +382,7 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
         wall = time.perf_counter() - started
         messages = [message for unit in master.units.values() for message in unit.messages]
     return Cosimulation(scenario.name, master.seed, ordering, exogenous, trajectory, summary, switches, wall,
-                        times.size - 1, forked, messages, fmus.variant)
+                        times.size - 1, forked, messages, fmus.variant, stay)
 
 
 def _fork_report(scenario: Scenario, scheduled: Trajectory, stay: Trajectory, k1: int) -> dict:
