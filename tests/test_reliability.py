@@ -179,8 +179,8 @@ def test_designs_and_trajectories_do_not_depend_on_the_blas_thread_count(tmp_pat
 
 @pytest.mark.slow
 def test_an_estimation_warning_inside_the_controller_goes_through_the_fmi_logger(every_variant, scenarios):
-    # two identical samples make Xr Xr' singular for n = 3 (rank 2): Theorem 1 warns; a host must see it as an
-    # FMI warning, not as text on its stderr
+    # every sample the same makes Xr Xr' rank 1 < n = 3: Theorem 1 warns (and the design then fails); a host must
+    # see the warning as an FMI warning, first, not as text on its stderr
     from fmu_hinf.cosim.unit import Unit
     scenario = scenarios["example2"]
     times = scenario.grid()
@@ -195,3 +195,94 @@ def test_an_estimation_warning_inside_the_controller_goes_through_the_fmi_logger
                 break
         warnings = [m for m in unit.messages if m.status == 1]
     assert any("rank" in m.text for m in warnings), [m.text for m in unit.messages]
+
+
+def run_cli(*arguments, cwd, **environment):
+    return subprocess.run(CLI + list(arguments), cwd=cwd, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **environment})
+
+
+def test_a_scenario_file_that_is_not_utf8_is_one_line_naming_it(tmp_path):
+    (tmp_path / "latin1.toml").write_bytes('title = "Régler"\n'.encode("latin-1"))
+    done = run_cli("design", "latin1.toml", cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1
+    assert "latin1.toml' is not UTF-8 text" in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("verb", [["run", "example1", "--no-plots"], ["montecarlo", "example1", "--paths", "10"]])
+def test_a_seed_is_valid_alike_for_every_verb(tmp_path, verb):
+    # run used to fail with a traceback inside the build on a seed montecarlo accepted
+    done = run_cli(*verb, "--seed", str(2**64), cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith("fmu-hinf: error: seed: must be below 2**31") and "Traceback" not in done.stderr
+    assert not (tmp_path / "results").exists() and not (tmp_path / "fmu-build").exists()
+
+
+def test_version_and_a_help_without_markup(tmp_path):
+    from fmu_hinf import __version__
+    assert run_cli("--version", cwd=tmp_path).stdout.strip() == f"fmu-hinf {__version__}"
+    text = run_cli("--help", cwd=tmp_path).stdout
+    assert "COMMAND" in text and not any(markup in text for markup in ("``", ":func:", ":class:", ".. "))
+
+
+@pytest.mark.slow
+def test_check_without_the_optional_fmutool_says_which_package_gives_it(built, tmp_path):
+    # fmutool comes with fmu-manipulation-toolbox, a test extra: a plain install has none
+    path = os.pathsep.join(folder for folder in os.environ["PATH"].split(os.pathsep)
+                           if not (Path(folder) / "fmutool").exists())
+    done = run_cli("check", str(built["example1"]["plant"]), cwd=tmp_path, PATH=path)
+    assert "Traceback" not in done.stderr
+    assert "fmutool not found (pip install fmu-manipulation-toolbox)" in done.stdout
+    assert "validate_fmu" in done.stdout
+
+
+@pytest.mark.slow
+def test_the_source_warns_only_when_the_variance_really_differs_in_plain_numbers(every_variant, scenarios):
+    # a master's last step landed 1e-13 off the grid and got fmi2Warning, which some masters take as a failure;
+    # the message showed numpy's np.float64(0.01)
+    from fmu_hinf.cosim.unit import Unit
+    times = scenarios["example1"].grid()
+    with Unit(every_variant["example1"]["exogenous"], "source") as unit:
+        unit.initialize(0.0)
+        unit.do_step(times[0], (times[1] - times[0]) + 1e-13)
+        assert [m for m in unit.messages if m.status >= 1] == []
+        unit.do_step(times[1], (times[2] - times[1]) / 2)
+        (warning,) = [m for m in unit.messages if m.status >= 1]
+    assert warning.status == 1 and "variance does not match" in warning.text
+    assert "np." not in warning.text and "h = 0.005" in warning.text
+
+
+@pytest.fixture(scope="module")
+def diverging(scenarios):
+    # u = 0 until tN = 1 and A = 800: x(1) ~ e^800, beyond a double; the design at ρ = 600 is feasible
+    import dataclasses
+    base = scenarios["example1"]
+    return base.replace(plant=dataclasses.replace(base.plant, A=np.array([[800.0]])), rho=600.0)
+
+
+@pytest.mark.parametrize("engine", ["numba", "numpy"])
+def test_a_diverging_loop_has_no_statistics_rather_than_inf_plus_minus_nan(diverging, engine):
+    from fmu_hinf import run_monte_carlo
+    from fmu_hinf.core.errors import NumericalError
+    with pytest.raises(NumericalError, match=r"Monte Carlo mean of x̃ is not finite from t = .* the closed loop "
+                                             r"diverges"):
+        run_monte_carlo(diverging, 20, engine=engine)
+
+
+def test_diverging_exact_moments_are_an_error_too(diverging):
+    from fmu_hinf import design_scenario, exact_moments, scheme_moments
+    from fmu_hinf.core.errors import NumericalError
+    design = design_scenario(diverging)
+    for moments in (scheme_moments, exact_moments):
+        with pytest.raises(NumericalError, match="not finite from t =|moment equations could not be integrated"):
+            moments(diverging, design)
+
+
+def test_a_certificate_of_a_non_finite_solution_fails_never_passes(designs):
+    # a sample of 1e300 used to give design "[pass]" with a residual of inf
+    from fmu_hinf.synthesis.certificates import certify_theorem2
+    design = designs["example1"]
+    system = design.system
+    for P in (np.full((2, 2), np.inf), np.full((2, 2), np.nan), np.diag([1e200, 1e200])):
+        certificate = certify_theorem2(system, P, 0.9)
+        assert not certificate.passed and "overflowed" in certificate.summary()

@@ -35,12 +35,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.integrate
 
-from ..core.errors import InputError
+from ..core.errors import InputError, NumericalError
 from ..core.scenario import Scenario
 from ..core.systems import error_map
 from ..core.threads import single_threaded
 from .closed_loop import ClosedLoop, closed_loop, step_maps
-from .performance import QUANTITIES, star_sides
+from .performance import QUANTITIES, require_finite, star_sides
 
 CONTROLS = ("hold", "continuous")
 
@@ -110,7 +110,11 @@ def _step(A, F, N, G, f, g, m0, S0, h, weights):
         return np.concatenate([dm, dC.ravel(), dS.ravel(), [np.sum(W * S) for W in weights]])
 
     y0 = np.concatenate([m0, S0.ravel(), S0.ravel(), np.zeros(len(weights))])
-    solution = scipy.integrate.solve_ivp(rhs, (0.0, h), y0, method="DOP853", rtol=1e-11, atol=1e-13)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow ends the integration, and is reported
+        solution = scipy.integrate.solve_ivp(rhs, (0.0, h), y0, method="DOP853", rtol=1e-11, atol=1e-13)
+    if not solution.success:  # its last column would be wherever the integrator gave up, not the step's end
+        raise NumericalError(f"the moment equations could not be integrated over a step of {h:g} "
+                             f"({solution.message}); the moments overflow or the loop is too stiff")
     y = solution.y[:, -1]
     S = y[size + size * size:size + 2 * size * size].reshape(size, size)
     return y[:size], (S + S.T) / 2, y[size + 2 * size * size:]
@@ -243,6 +247,7 @@ def exact_moments(scenario: Scenario, design, *, model: str = "simulated", contr
             integrals[QUANTITIES.index("v2"), column] += held[QUANTITIES.index("v2")]
         m, S = m_next, S_next
     mean[-1], second[-1] = m, S
+    require_finite("the exact second moment of x̃", times, second)
     return Moments(times, mean, second, integrals, riemann, _terminal(loop, lambda j: second[j]), z2, loop.effort)
 
 
@@ -298,5 +303,6 @@ def scheme_moments(scenario: Scenario, design, *, scheme: str | None = None, dis
         S = (S + S.T) / 2
         m = M0 @ m + c0
     mean[-1], second[-1] = m, S
+    require_finite("the scheme's second moment of x̃", times, second)
     return Moments(times, mean, second, riemann.copy(), riemann, _terminal(loop, lambda j: second[j]), z2,
                    loop.effort)

@@ -16,7 +16,7 @@ from . import kernel
 from .closed_loop import closed_loop, common_reference, step_maps
 from .engine import Accumulator, integrate
 from .noise import exogenous_inputs
-from .performance import QUANTITIES, rms, stage_durations, star_sides
+from .performance import QUANTITIES, require_finite, rms, stage_durations, star_sides
 
 ENGINES = ("auto", "numpy", "numba")
 
@@ -190,6 +190,7 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
         if progress is not None:
             progress(block)
     z_tN, z_T1 = np.concatenate(z_tN), np.concatenate(z_T1)
+    require_finite("the Monte Carlo mean of x̃", times, sum_z)
     stage = stage_schedule(times, scenario.tN, scenario.T1)
     return MonteCarlo(paths, times, stage, sum_z / paths, None if sum_zz is None else sum_zz / paths,
                       np.concatenate(integrals, axis=1), ((z_tN @ design.P2) * z_tN).sum(axis=1),

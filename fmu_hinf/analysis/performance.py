@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.errors import NumericalError
+
 QUANTITIES = ("abs_e", "e2", "eQe", "uRu", "v2")
 """The integrands, in the order of the first axis of every integral array here."""
 
@@ -95,3 +97,23 @@ def star_sides(integrals, zPz, rho: float, stage: int, effort: bool):
         lhs = lhs + integrals[QUANTITIES.index("uRu"), ..., column]
     rhs = np.asarray(zPz) + rho ** 2 * integrals[QUANTITIES.index("v2"), ..., column]
     return lhs, rhs
+
+
+def require_finite(what: str, times: np.ndarray, values: np.ndarray) -> None:
+    """Raise when a statistic over the grid (first axis: the grid points) is not finite: a loop that diverges
+    has no statistics, and ``inf ± nan`` is not one.
+
+    Examples
+    --------
+    >>> require_finite("E x", np.array([0.0, 1.0, 2.0]), np.array([1.0, np.inf, np.nan]))
+    Traceback (most recent call last):
+    ...
+    fmu_hinf.core.errors.NumericalError: E x is not finite from t = 1 on: the closed loop diverges beyond what a \
+double holds on this horizon, so its statistics do not exist (shorten Tf, or check the plant and the gains)
+    """
+    finite = np.isfinite(np.reshape(values, (len(values), -1))).all(axis=1)
+    if not finite.all():
+        first = int(np.argmin(finite))
+        raise NumericalError(f"{what} is not finite from t = {times[first]:g} on: the closed loop diverges beyond "
+                             "what a double holds on this horizon, so its statistics do not exist (shorten Tf, or "
+                             "check the plant and the gains)")

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..core.errors import CertificateError
 from ..core.systems import AugmentedSystem, DissipationInequality
-from ..core.validation import as_positive, as_square
+from ..core.validation import LARGEST, as_positive, as_square
 
 DEFAULT_RTOL = 1e-9
 """Certificate tolerance relative to the data scale (see :class:`Certificate`)."""
@@ -83,8 +83,12 @@ def certify(inequality: DissipationInequality, P, rho: float, *, name: str = "H"
     Certificate
         A failed certificate is a result, not an exception: callers decide.
     """
-    P = as_square("P", P, inequality.size)
     rho = as_positive("rho", rho)
+    if not (np.all(np.isfinite(P)) and np.abs(P).max() <= LARGEST):
+        # a solver's overflow: a failed certificate, not a caller's bad input
+        return Certificate(name, rho, float("nan"), float("nan"), float("nan"), float("nan"), rtol,
+                           (f"P is not finite or beyond {LARGEST:g}: the solution overflowed",))
+    P = as_square("P", P, inequality.size)
     failures = []
     if np.abs(P - P.T).max() > 1e-12 * max(1.0, float(np.abs(P).max())):
         failures.append("P is not symmetric")
@@ -104,8 +108,10 @@ def certify(inequality: DissipationInequality, P, rho: float, *, name: str = "H"
     H = sum(terms)
     H = (H + H.T) / 2
     scale = max(float(np.linalg.norm(term, 2)) for term in terms)
-    max_eig_H = float(np.linalg.eigvalsh(H).max())
-    if max_eig_H > rtol * scale:
+    max_eig_H = float(np.linalg.eigvalsh(H).max()) if np.all(np.isfinite(H)) else float("nan")
+    if not np.isfinite([min_eig_P, min_eig_M, max_eig_H, scale]).all():
+        failures.append(f"{name}(P) is not finite: the terms overflowed")
+    elif max_eig_H > rtol * scale:
         failures.append(f"{name}(P) is not negative semidefinite (λmax = {max_eig_H:.4g})")
     return Certificate(name, rho, max_eig_H, min_eig_P, min_eig_M, scale, rtol, tuple(failures))
 
