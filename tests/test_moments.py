@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES
-from fmu_hinf.analysis.moments import exact_moments, scheme_moments
+from fmu_hinf.analysis.moments import _exact_moments_by_ode, exact_moments, scheme_moments
 from fmu_hinf.analysis.montecarlo import run_monte_carlo
 from fmu_hinf.app.cli import main
 from fmu_hinf.app.scenario_files import scenario_from_dict, scenario_to_dict
@@ -21,6 +21,23 @@ def test_star_holds_for_the_designed_gains(scenarios, designs, name, disturbance
     for stage in (2, 3):
         lhs, rhs = moments.star(design.rho, stage)
         assert 0 < lhs <= rhs
+
+
+SETTINGS = [{}, {"model": "design", "control": "continuous"}, {"disturbance": "worst-case"},
+            {"disturbance": "worst-case", "model": "design", "control": "continuous"}]
+
+
+@pytest.mark.parametrize("name", [EXAMPLES[0], *(pytest.param(name, marks=pytest.mark.slow) for name in EXAMPLES[1:])])
+def test_the_propagated_moments_equal_the_integrated_moment_equations(scenarios, designs, name):
+    # one matrix exponential per stage and step length against solve_ivp on every step (rtol 1e-11)
+    for settings in SETTINGS:
+        fast = exact_moments(scenarios[name], designs[name], **settings)
+        reference = _exact_moments_by_ode(scenarios[name], designs[name], **settings)
+        for got, want in ((fast.mean, reference.mean), (fast.second, reference.second), (fast.z2, reference.z2),
+                          (fast.integrals, reference.integrals), (fast.riemann, reference.riemann)):
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+            assert np.nanmax(np.abs(got - want)) <= 1e-9 * np.nanmax(np.abs(want)), settings
+        assert fast.terminal == pytest.approx(reference.terminal, rel=1e-9)
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
@@ -87,3 +104,9 @@ def test_montecarlo_cli_json(capsys):
         assert key in data
     assert data["paths"] == 400 and len(data["stage_rms_e"]) == 3
     assert all(lhs <= rhs for lhs, rhs in zip(data["star_lhs_exact"], data["star_rhs_exact"]))
+    # the weak error is the scheme's exact moments less the continuous-time loop's, quantity by quantity
+    weak = data["weak_error"]
+    assert weak["E_x_Tf_squared"] == pytest.approx(data["E_x_Tf_squared_scheme"] - data["E_x_Tf_squared_exact"])
+    for index in range(2):
+        assert weak["star_lhs"][index] == pytest.approx(data["star_lhs_scheme"][index] - data["star_lhs_exact"][index])
+    assert weak["stage_rms_e"] == pytest.approx(np.subtract(data["stage_rms_e_scheme"], data["stage_rms_e_exact"]))

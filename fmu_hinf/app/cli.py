@@ -46,7 +46,7 @@ def _design(args) -> int:
 
 def _montecarlo(args) -> int:
     from ..analysis import kernel
-    from ..analysis.moments import exact_moments
+    from ..analysis.moments import exact_moments, scheme_moments
     from ..analysis.montecarlo import run_monte_carlo
 
     scenario = load_scenario(args.scenario)
@@ -61,30 +61,47 @@ def _montecarlo(args) -> int:
     effort = mc.design.stage3.objective == "effort"
     rho = scenario.rho
     star_mc = [mc.star(rho, stage, effort) for stage in (2, 3)]
+    scheme = args.scheme or scenario.scheme
+    n, durations = scenario.n, mc.durations
     try:
+        # what the Monte Carlo estimates (its scheme's exact moments), the continuous-time loop it discretises,
+        # and the loop of the theorems (feedback on x̃(t), the design model)
+        of_scheme = scheme_moments(scenario, mc.design, scheme=scheme)
         moments = exact_moments(scenario, mc.design)
         theorem = exact_moments(scenario, mc.design, model="design", control="continuous")
-        star_exact = [moments.star(rho, stage, riemann=True) for stage in (2, 3)]
+        exact = {label: {"star": [m.star(rho, stage, riemann=True) for stage in (2, 3)],
+                         "final": float(np.trace(m.second[-1][:n, :n])),
+                         "rms": np.sqrt(m.integral("e2", riemann=True) / durations).tolist()}
+                 for label, m in (("scheme", of_scheme), ("exact", moments))}
         star_theorem = [theorem.star(rho, stage) for stage in (2, 3)]
-        final_exact = float(np.trace(moments.second[-1][:scenario.n, :scenario.n]))
+        weak = {"star_lhs": [a[0] - b[0] for a, b in zip(exact["scheme"]["star"], exact["exact"]["star"])],
+                "star_rhs": [a[1] - b[1] for a, b in zip(exact["scheme"]["star"], exact["exact"]["star"])],
+                "E_x_Tf_squared": exact["scheme"]["final"] - exact["exact"]["final"],
+                "stage_rms_e": [a - b for a, b in zip(exact["scheme"]["rms"], exact["exact"]["rms"])]}
         exact_note = None
     except InputError as exc:
-        star_exact = star_theorem = [(None, None), (None, None)]
-        final_exact, exact_note = None, str(exc)
+        unknown = {"star": [(None, None), (None, None)], "final": None, "rms": [None] * 3}
+        exact, star_theorem, weak = {"scheme": unknown, "exact": unknown}, [(None, None), (None, None)], None
+        exact_note = str(exc)
+    star_exact, final_exact = exact["exact"]["star"], exact["exact"]["final"]
     rms, rms_se = mc.stage_rms_e()
     mean, mean_se = mc.stage_mean_e()
     final = tuple(map(float, mc.expectation(mc.final_x2)))
     summary = {
         "scenario": scenario.name, "paths": args.paths, "seed": scenario.seed,
-        "scheme": args.scheme or scenario.scheme, "antithetic": args.antithetic,
+        "scheme": scheme, "antithetic": args.antithetic,
         "stage_mean_e": mean, "stage_mean_e_se": mean_se, "stage_rms_e": rms, "stage_rms_e_se": rms_se,
         "star_stages": [2, 3],
         "star_lhs_mc": [lhs[0] for lhs, _ in star_mc], "star_lhs_mc_se": [lhs[1] for lhs, _ in star_mc],
         "star_rhs_mc": [rhs[0] for _, rhs in star_mc], "star_rhs_mc_se": [rhs[1] for _, rhs in star_mc],
+        "star_lhs_scheme": [lhs for lhs, _ in exact["scheme"]["star"]],
+        "star_rhs_scheme": [rhs for _, rhs in exact["scheme"]["star"]],
         "star_lhs_exact": [lhs for lhs, _ in star_exact], "star_rhs_exact": [rhs for _, rhs in star_exact],
         "star_lhs_theorem": [lhs for lhs, _ in star_theorem], "star_rhs_theorem": [rhs for _, rhs in star_theorem],
-        "E_x_Tf_squared_mc": final[0], "E_x_Tf_squared_mc_se": final[1], "E_x_Tf_squared_exact": final_exact,
-        "exact_note": exact_note,
+        "stage_rms_e_scheme": exact["scheme"]["rms"], "stage_rms_e_exact": exact["exact"]["rms"],
+        "E_x_Tf_squared_mc": final[0], "E_x_Tf_squared_mc_se": final[1],
+        "E_x_Tf_squared_scheme": exact["scheme"]["final"], "E_x_Tf_squared_exact": final_exact,
+        "weak_error": weak, "exact_note": exact_note,
     }
     if args.json:
         print_json(summary)
@@ -93,17 +110,22 @@ def _montecarlo(args) -> int:
     print("stage   mean |e| ± se            RMS |e| ± se")
     for stage in range(3):
         print(f"  {stage + 1}     {mean[stage]:.6g} ± {mean_se[stage]:.2g}      {rms[stage]:.6g} ± {rms_se[stage]:.2g}")
-    print("(★)       LHS (Monte Carlo)        RHS (Monte Carlo)        LHS exact    RHS exact")
+    fmt = lambda value: "—" if value is None else f"{value:.6g}"  # noqa: E731
+    print(f"(★)       LHS (Monte Carlo)      RHS (Monte Carlo)      {scheme + ' exact':>13} LHS, RHS"
+          "    continuous-time LHS, RHS")
     for index, stage in enumerate((2, 3)):
         (lhs, lhs_se), (rhs, rhs_se) = star_mc[index]
-        exact = star_exact[index]
-        fmt = lambda value: "—" if value is None else f"{value:.6g}"  # noqa: E731
+        of_scheme, continuous = exact["scheme"]["star"][index], star_exact[index]
         print(f"  stage {stage}  {lhs:.6g} ± {lhs_se:.2g}    {rhs:.6g} ± {rhs_se:.2g}    "
-              f"{fmt(exact[0]):>10}   {fmt(exact[1]):>10}")
+              f"{fmt(of_scheme[0]):>10}, {fmt(of_scheme[1]):<10}   {fmt(continuous[0]):>10}, {fmt(continuous[1])}")
     if exact_note:
         print(f"  exact moments: {exact_note}")
-    print(f"E|x(Tf)|²: {final[0]:.6g} ± {final[1]:.2g} (Monte Carlo), "
-          + ("—" if final_exact is None else f"{final_exact:.6g} (exact)"))
+    print(f"E|x(Tf)|²: {final[0]:.6g} ± {final[1]:.2g} (Monte Carlo), {fmt(exact['scheme']['final'])} ({scheme}, "
+          f"exact), {fmt(final_exact)} (continuous time)")
+    if weak:
+        print(f"  the Monte Carlo estimates its scheme's moments; their distance to the continuous-time loop is the "
+              f"weak error, not sampling error\n  (weak error of E|x(Tf)|²: {weak['E_x_Tf_squared']:.3g}, of RMS |e| "
+              f"by stage: {', '.join(f'{value:.3g}' for value in weak['stage_rms_e'])})")
     return 0
 
 
