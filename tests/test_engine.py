@@ -103,6 +103,26 @@ def test_compiled_kernel_equals_the_numpy_engine_to_1e_12(scenarios, designs, na
     assert np.allclose(kernel_run.zPz_T1, numpy_run.zPz_T1, rtol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["example2", "example3"])
+def test_the_generated_kernel_equals_the_general_one_and_a_path_is_the_same_whatever_the_chunking(
+        scenarios, designs, name):
+    from fmu_hinf.analysis import kernel
+    from fmu_hinf.analysis.closed_loop import closed_loop, step_maps
+    from fmu_hinf.analysis.noise import exogenous_inputs
+    scenario = scenarios[name]
+    loop = closed_loop(scenario, designs[name])
+    maps = step_maps(loop)
+    dW = exogenous_inputs(scenario, scenario.grid(), 300).dW
+    unrolled, general = (kernel.accumulate(loop, maps, dW, unrolled=flag) for flag in (True, False))
+    for fast, reference in zip(unrolled, general):
+        assert np.all(np.abs(fast - reference) <= 1e-12 * np.abs(reference).max())
+    # paths 0 … 299 in one call, and as 37 + 263 (blocks, threads and vector lanes all fall elsewhere)
+    first, rest = kernel.accumulate(loop, maps, dW[:37]), kernel.accumulate(loop, maps, dW[37:])
+    np.testing.assert_array_equal(np.concatenate([first[0], rest[0]], axis=1), unrolled[0])
+    for part in (1, 2, 3):  # x̃(tN), x̃(T1), |x(Tf)|²
+        np.testing.assert_array_equal(np.concatenate([first[part], rest[part]]), unrolled[part])
+
+
 def test_the_kernel_designs_on_the_common_reference_what_the_engine_designs(scenarios, designs):
     run = run_monte_carlo(scenarios["example1"], 64, engine="numba")
     assert np.array_equal(run.design.K2, designs["example1"].K2)

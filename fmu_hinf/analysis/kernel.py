@@ -166,19 +166,178 @@ _compiled = None
 
 def ready() -> bool:
     """True when this process has the compiled kernel at hand (compiled, or loaded from numba's cache)."""
-    return _compiled is not None and bool(_compiled.signatures)
+    return any(bool(kernel.signatures) for kernel in [_compiled, *_unrolled.values()] if kernel is not None)
+
+
+_store_compiled = None
+
+
+def _get_store_state():
+    global _store_compiled
+    if _store_compiled is None:
+        _store_compiled = numba.njit(cache=True)(_store_state)
+    return _store_compiled
 
 
 def _get_kernel():
     global _compiled, _store_state
     if _compiled is None:
-        _store_state = numba.njit(cache=True)(_store_state)
+        _store_state = _get_store_state()
         # fastmath lets the sums over paths vectorise (reassociation only: results agree to ~1e-15)
         _compiled = numba.njit(parallel=True, cache=True, fastmath=True)(_kernel)
     return _compiled
 
 
-def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threads: int | None = None):
+UNROLLED_LIMIT = 12
+"""The largest n whose kernel is generated with every product written out (above it, the loops above run)."""
+
+_unrolled = {}
+
+
+def _unrolled_source(n: int, nu: int) -> str:
+    """The source of the kernel for n states and nu controls, every sum over i, j written out.
+
+    With the dimensions fixed, one loop over the paths of a block holds all the arithmetic of a step, so the
+    compiler vectorises it across paths with the state in registers, instead of a pass over a block's arrays
+    per matrix entry as in :func:`_kernel`. The arithmetic is the same, term for term.
+    """
+    X, N = range(n), range(nu)
+    lines = [
+        "def kernel(x0, xr, h, stage, index, M0, M1, M2, b0, b1, b2, Kx, ur, dW, Q, R, v2_sum, second_moments,",
+        "           threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz):",
+        "    steps, paths = h.size, dW.shape[0]",
+        "    per_thread = (paths + threads - 1) // threads",
+        "    for thread in numba.prange(threads):",
+        "        start, stop = thread * per_thread, min(paths, (thread + 1) * per_thread)",
+        "        for block_start in range(start, stop, BLOCK):",
+        "            width = min(BLOCK, stop - block_start)",
+        # arrays of constant shape: the compiler then sees that their rows do not overlap, and the path
+        # loops vectorise (a last, narrower block computes unused lanes and stores only its own)
+        f"            x = np.zeros(({n}, BLOCK))",
+        f"            for i in range({n}):",
+        "                x[i, :] = x0[i]",
+        "            local = np.zeros((5, 3, BLOCK))",
+        "            increments = np.zeros(BLOCK)",
+        "            seen_tN, seen_T1 = False, False",
+        "            for k in range(steps + 1):",
+    ]
+    # the moments of z = [x; xr] at this grid point: one pass over the paths summing x and x x'
+    sums = [f"s{i}" for i in X] + ([f"q{i}_{j}" for i in X for j in X if j >= i])
+    lines += [f"                {name} = 0.0" for name in sums]
+    for branch, products in (("if second_moments:", True), ("else:", False)):  # no test inside the path loop
+        lines += [f"                {branch}", "                    for p in range(width):"]
+        lines += [f"                        y{i} = x[{i}, p]" for i in X]
+        lines += [f"                        s{i} += y{i}" for i in X]
+        lines += [f"                        q{i}_{j} += y{i} * y{j}" for i in X for j in X if j >= i and products]
+    for i in X:
+        lines += [f"                sum_z[thread, k, {i}] += s{i}",
+                  f"                sum_z[thread, k, {n + i}] += width * xr[k, {i}]"]
+    lines += ["                if second_moments:"]
+    for i in X:
+        lines += [f"                    sum_zz[thread, k, {i}, {j}] += q{i}_{j}" for j in X if j >= i]
+        lines += [f"                    sum_zz[thread, k, {i}, {n + j}] += s{i} * xr[k, {j}]" for j in X]
+        lines += [f"                    sum_zz[thread, k, {n + i}, {n + j}] += width * xr[k, {i}] * xr[k, {j}]"
+                  for j in X if j >= i]
+    lines += [
+        "                if k == steps:",
+        "                    break",
+        "                s = stage[k]",
+]
+    for flag, condition, target in (("seen_tN", "s >= 2", "z_tN"), ("seen_T1", "s == 3", "z_T1")):
+        lines += [f"                if {condition} and not {flag}:",
+                  f"                    {flag} = True",
+                  f"                    for i in range({n}):",
+                  "                        for p in range(width):",
+                  f"                            {target}[block_start + p, i] = x[i, p]",
+                  f"                            {target}[block_start + p, {n} + i] = xr[k, i]"]
+    lines += [
+        "                step, column, m = h[k], s - 1, index[k]",
+        "                v2 = v2_sum[k] * step",
+    ]
+    # the step's coefficients, read once per step (the compiler broadcasts them across the paths)
+    for name, array in (("a", "M0"), ("c", "M1"), ("d", "M2")):
+        lines += [f"                {name}{i}_{j} = {array}[m, {i}, {j}]" for i in X for j in X]
+    for name, array in (("f", "b0"), ("g", "b1"), ("l", "b2")):
+        lines += [f"                {name}{i} = {array}[k, {i}]" for i in X]
+    lines += [f"                r{i} = xr[k, {i}]" for i in X]
+    lines += [f"                k{a}_{j} = Kx[column, {a}, {j}]" for a in N for j in X]
+    lines += [f"                w{a} = ur[k, {a}]" for a in N]
+    lines += [f"                Q{i}_{j} = Q[{j}, {i}]" for i in X for j in X]
+    lines += [f"                R{a}_{b} = R[{b}, {a}]" for a in N for b in N]
+    lines += ["                for p in range(width):",
+              "                    increments[p] = dW[block_start + p, k]",
+              "                for p in range(BLOCK):",
+              "                    increment = increments[p]",
+              "                    second = increment * increment - step"]
+    lines += [f"                    y{i} = x[{i}, p]" for i in X]
+    lines += [f"                    e{i} = y{i} - r{i}" for i in X]
+    lines += ["                    ee = " + " + ".join(f"e{i} * e{i}" for i in X)]
+    # e'Qe and u'Ru as the kernel above sums them: (Σ_j Q[j, i] e_j) e_i, i ascending
+    lines += ["                    eqe = " + " + ".join("(" + " + ".join(f"Q{i}_{j} * e{j}" for j in X) + f") * e{i}"
+                                               for i in X)]
+    lines += [f"                    u{a} = w{a} + " + " + ".join(f"k{a}_{j} * y{j}" for j in X) for a in N]
+    lines += ["                    uru = " + " + ".join("(" + " + ".join(f"R{a}_{b} * u{b}" for b in N) + f") * u{a}"
+                                               for a in N)]
+    lines += ["                    local[0, column, p] += np.sqrt(ee) * step",
+              "                    local[1, column, p] += ee * step",
+              "                    local[2, column, p] += eqe * step",
+              "                    local[3, column, p] += uru * step",
+              "                    local[4, column, p] += v2"]
+    for i in X:
+        drift = " + ".join([f"f{i}"] + [f"a{i}_{j} * y{j}" for j in X])
+        diffusion = " + ".join([f"g{i}"] + [f"c{i}_{j} * y{j}" for j in X])
+        milstein = " + ".join([f"l{i}"] + [f"d{i}_{j} * y{j}" for j in X])
+        lines += [f"                    x[{i}, p] = ({drift}) + ({diffusion}) * increment + ({milstein}) * second"]
+    lines += [
+        "            for p in range(width):",
+        "                total = 0.0",
+        f"                for i in range({n}):",
+        "                    total += x[i, p] * x[i, p]",
+        "                final_x2[block_start + p] = total",
+        "            for quantity in range(5):",
+        "                for column in range(3):",
+        "                    for p in range(width):",
+        "                        integrals[quantity, block_start + p, column] = local[quantity, column, p]",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _unrolled_kernel(n: int, nu: int):
+    """The generated kernel for (n, nu), written once to a file in the cache folder so numba caches its machine
+    code there too (a new process neither generates nor compiles it again)."""
+    key = (n, nu)
+    if key not in _unrolled:
+        import hashlib
+        import importlib.util
+        import os
+        import sys
+        import tempfile
+        from pathlib import Path
+        source = ("# generated by fmu_hinf.analysis.kernel._unrolled_source; do not edit\n"
+                  "import numba\nimport numpy as np\n\n" + _unrolled_source(n, nu))
+        digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+        folder = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fmu-hinf" / "kernels"
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            folder = Path(tempfile.gettempdir()) / "fmu-hinf-kernels"
+            folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"kernel_n{n}_nu{nu}_{digest}.py"
+        if not path.exists():
+            staged = path.with_suffix(f".{os.getpid()}.part")
+            staged.write_text(source, encoding="utf-8")
+            os.replace(staged, path)  # another process may be writing the same file: both are whole
+        spec = importlib.util.spec_from_file_location(f"fmu_hinf_kernel_n{n}_nu{nu}_{digest}", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # numba's cache finds the module's globals again by its name
+        module.BLOCK = BLOCK
+        spec.loader.exec_module(module)
+        _unrolled[key] = numba.njit(parallel=True, cache=True, fastmath=True)(module.kernel)
+    return _unrolled[key]
+
+
+def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threads: int | None = None,
+               unrolled: bool = True):
     """Run the kernel on a deterministic closed loop; returns (integrals, z_tN, z_T1, final_x2, sum_z, sum_zz).
 
     Parameters
@@ -189,16 +348,19 @@ def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threa
         Its step maps (the scheme is theirs).
     dW : (paths, K) ndarray
         The increments, as drawn (a block's rows stay in cache).
+    unrolled : bool
+        Run the kernel generated for the loop's dimensions (n ≤ :data:`UNROLLED_LIMIT`); False runs the
+        general one (the benchmark's baseline).
 
     The results are what :class:`~fmu_hinf.analysis.engine.Accumulator` holds
     after the same paths; ``sum_z``, ``sum_zz`` are summed over paths, not averaged.
     """
     if not loop.deterministic:
         raise ValueError("the compiled kernel needs one reference for all paths and known disturbances")
-    kernel = _get_kernel()
+    n, nu = loop.n, loop.scenario.plant.nu
+    kernel = _unrolled_kernel(n, nu) if unrolled and n <= UNROLLED_LIMIT else _get_kernel()
     threads = threads or numba.get_num_threads()
     paths, steps = dW.shape
-    n = loop.n
     xr = loop.reference
     reference = lambda M, c: np.einsum("kij,kj->ki", M[maps.index][:, :n, n:], xr[:-1]) + c[:, :n]  # noqa: E731
     gains = np.stack([stage.gain for stage in loop.stages])
