@@ -12,7 +12,13 @@ Reports steps per second of
     second (its start-up, measured by a run of no steps, taken off);
   * the single-path numpy engine (``fmu_hinf.simulate``).
 The controller is given the designed gains (``use_given_gains``), so every loop
-times stepping, not the synthesis at tN. Nothing here is asserted.
+times stepping, not the synthesis at tN. Then, what a user waits for:
+  * the controller FMU's step at tN, where it estimates Âr and designs K2, K3
+    with their certificates — the pause a co-simulation sees (each variant);
+  * ``fmu-hinf run example3`` end to end with built FMUs, in a fresh process
+    (start-up, checking the FMUs, the co-simulation with its fork, the outputs
+    without figures).
+Nothing here is asserted.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import argparse
 import json
 import stat
 import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -30,6 +37,7 @@ from fmpy import read_model_description
 
 from fmu_hinf import design_scenario, load_scenario, simulate
 from fmu_hinf.cosim.master import Master
+from fmu_hinf.cosim.unit import Unit
 from fmu_hinf.dynamics.controller import Gains
 from fmu_hinf.fmu.build import ensure_fmus
 
@@ -100,6 +108,32 @@ def engine_loop(scenario, design) -> float:
     return run.u.shape[1] / (time.perf_counter() - started)
 
 
+def design_pause(scenario, fmus) -> float:
+    """Seconds of the controller's doStep at tN (the estimation and synthesis), the inputs of a simulated run."""
+    run = simulate(scenario, 1)
+    times = scenario.grid()
+    with Unit(fmus["controller"], "pause") as unit:
+        unit.initialize(scenario.t0)
+        for k in range(times.size - 1):
+            unit.set("x", run.x[0, k])
+            unit.set("xr", run.xr[0, k])
+            started = time.perf_counter()
+            unit.do_step(times[k], times[k + 1] - times[k])
+            if times[k] == scenario.tN:
+                return time.perf_counter() - started
+    raise AssertionError("the grid has no point at tN")
+
+
+def run_command(fmus, native: bool) -> float:
+    """Wall seconds of ``fmu-hinf run example3`` with the built FMUs, in a fresh process."""
+    with tempfile.TemporaryDirectory() as folder:
+        started = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "fmu_hinf", "run", "example3", "--fmus", str(fmus.folder),
+                        "--no-plots", "-o", str(Path(folder) / "out")] + (["--native"] if native else []),
+                       check=True, capture_output=True)
+        return time.perf_counter() - started
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=9, help="runs of each loop; the best is reported")
@@ -124,6 +158,10 @@ def main() -> None:
                            for name, fmus in (("example3", variants["native_fmi2"]),
                                               ("example1", ensure_fmus(small, native=True)))}
     report["numpy_engine_single_path"] = max(engine_loop(scenario, design) for _ in range(args.repeat))
+    report.update({f"design_pause_{name}_s": min(design_pause(scenario, fmus) for _ in range(3))
+                   for name, fmus in variants.items()})
+    report.update({f"run_command_{name}_s": min(run_command(fmus, name != "python") for _ in range(3))
+                   for name, fmus in variants.items() if name != "native_fmi3"})
     if args.json:
         print(json.dumps(report, indent=2))
         return
@@ -138,6 +176,13 @@ def main() -> None:
                                                                  f"variables; Example 1, "
                                                                  f"{report['variables']['example1']}: {small:.0f})"))
     print(f"  single-path numpy engine                           {report['numpy_engine_single_path']:10.0f}")
+    print("What a user waits for (best of 3):")
+    for name in variants:
+        print(f"  the controller's step at tN (estimate, design, certify), {name.replace('_', ' '):<12}"
+              f"{report[f'design_pause_{name}_s'] * 1e3:8.0f} ms")
+    for name in ("python", "native_fmi2"):
+        print(f"  fmu-hinf run example3, built {name.replace('_', ' ')} FMUs, fresh process"
+              f"{'':<{12 - len(name)}}{report[f'run_command_{name}_s']:8.2f} s")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import numpy as np
 from fmu_hinf import design_scenario, load_scenario
 from fmu_hinf.core.estimation import estimate
 from fmu_hinf.core.systems import AugmentedSystem, Plant
+from fmu_hinf.core.threads import single_threaded
 from fmu_hinf.synthesis.certificates import certify_theorem2
 from fmu_hinf.synthesis.error_feedback import synthesize_theorem3
 from fmu_hinf.synthesis.lmi import theorem2_lmi
@@ -51,6 +52,7 @@ def random_system(n: int, seed: int) -> AugmentedSystem:
     return AugmentedSystem(plant, stable(n), rng.standard_normal((n, 1)), np.eye(n), np.eye(nu))
 
 
+@single_threaded  # as the library's entry points run (a multithreaded BLAS is slower on these sizes)
 def example3() -> dict:
     scenario = load_scenario("example3")
     system = AugmentedSystem(scenario.plant, estimate(scenario.times, scenario.Xr).Ar_hat, scenario.B3,
@@ -72,6 +74,7 @@ def example3() -> dict:
     return rows
 
 
+@single_threaded
 def scaling(sizes, lmi_limit: int) -> list[dict]:
     rows = []
     for n in sizes:
@@ -90,7 +93,7 @@ def scaling(sizes, lmi_limit: int) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20, 50])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20, 50, 100])
     parser.add_argument("--lmi-limit", type=int, default=20,
                         help="largest n solved by the LMI (n = 20 takes about a minute, n = 50 runs out of memory)")
     parser.add_argument("--json", action="store_true")
