@@ -94,3 +94,14 @@ def renamed_plant(source: Path, target: Path, renames: dict) -> Path:
                 data = text.encode("utf-8")
             copy.writestr(item, data)
     return target
+
+
+def assert_same_statistics(run, reference):
+    """Two Monte Carlo runs of the same paths agree to 1e-12 (every measurement, its spread, the moments)."""
+    scale = np.abs(reference.path_mean)
+    assert np.all(np.abs(run.path_mean - reference.path_mean) <= 1e-12 * np.maximum(scale, scale.max() * 1e-3))
+    spread = np.sqrt(np.outer(np.diag(reference.path_covariance), np.diag(reference.path_covariance)))
+    # a measurement the same on every path (∫|v|²) has a covariance of rounding only, ~1e-16 of its square
+    rounding = 1e-14 * np.outer(np.abs(reference.path_mean), np.abs(reference.path_mean))
+    assert np.all(np.abs(run.path_covariance - reference.path_covariance) <= 1e-11 * spread + rounding)
+    assert np.allclose(run.second, reference.second, rtol=1e-12, atol=1e-14)

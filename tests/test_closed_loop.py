@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from conftest import assert_same_statistics
+
 from fmu_hinf.analysis.closed_loop import closed_loop, step_maps
 from fmu_hinf.analysis.engine import Recorder, integrate, simulate
 from fmu_hinf.analysis.moments import scheme_moments
@@ -37,7 +39,7 @@ def test_the_fmus_the_engine_the_kernel_and_the_moments_execute_the_same_loop(bu
     # the compiled kernel, executing the closed loop's step maps, and the engine: the same statistics
     numpy_run = run_monte_carlo(scenario, 200, engine="numpy", design=design)
     kernel_run = run_monte_carlo(scenario, 200, engine="numba", design=design)
-    assert np.allclose(kernel_run.integrals, numpy_run.integrals, rtol=1e-12, atol=1e-14)
+    assert_same_statistics(kernel_run, numpy_run)
     # the exact mean of the scheme and the engine: Euler–Maruyama's mean is its noise-free path
     path = engine_path(scenario, design, "em", zero_noise=True)
     z = np.concatenate([path.x[0], path.xr[0]], axis=1)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from conftest import assert_same_statistics
 from fmu_hinf.analysis.engine import simulate
 from fmu_hinf.analysis.montecarlo import run_monte_carlo
 from fmu_hinf.analysis.noise import brownian_increments
@@ -74,7 +75,10 @@ def test_path_k_does_not_depend_on_how_many_paths_or_which_chunk(scenarios, desi
 def test_monte_carlo_statistics_do_not_depend_on_the_chunking(scenarios, designs):
     one = run_monte_carlo(scenarios["example1"], 600, chunk=600, engine="numpy", design=designs["example1"])
     several = run_monte_carlo(scenarios["example1"], 600, chunk=250, engine="numpy", design=designs["example1"])
-    assert np.array_equal(one.integrals, several.integrals)
+    # the same paths, merged in another order: the same statistics to the rounding of the merge
+    assert np.allclose(one.path_mean, several.path_mean, rtol=1e-13, atol=0)
+    assert np.allclose(one.path_covariance, several.path_covariance, rtol=1e-11, atol=1e-13 * np.abs(
+        one.path_covariance).max())
     assert np.allclose(one.second, several.second, rtol=1e-13)
 
 
@@ -95,12 +99,7 @@ def test_stage_at_uses_a_relative_tolerance():
 def test_compiled_kernel_equals_the_numpy_engine_to_1e_12(scenarios, designs, name, scheme):
     numpy_run = run_monte_carlo(scenarios[name], 300, scheme=scheme, engine="numpy", design=designs[name])
     kernel_run = run_monte_carlo(scenarios[name], 300, scheme=scheme, engine="numba", design=designs[name])
-    reference = numpy_run.integrals
-    scale = np.abs(reference).max(axis=1, keepdims=True)
-    assert np.all(np.abs(kernel_run.integrals - reference) <= 1e-12 * np.maximum(np.abs(reference), scale))
-    assert np.allclose(kernel_run.second, numpy_run.second, rtol=1e-12, atol=1e-14)
-    assert np.allclose(kernel_run.final_x2, numpy_run.final_x2, rtol=1e-12)
-    assert np.allclose(kernel_run.zPz_T1, numpy_run.zPz_T1, rtol=1e-12)
+    assert_same_statistics(kernel_run, numpy_run)
 
 
 @pytest.mark.parametrize("name", ["example2", "example3"])

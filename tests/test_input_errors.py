@@ -208,8 +208,11 @@ def test_work_beyond_this_machines_memory_is_refused_before_anything_is_allocate
     from fmu_hinf.analysis.montecarlo import run_monte_carlo
     scenario = load_scenario("example1")
     with pytest.raises(InputError, match="more than half of this machine's") as info:
+        run_monte_carlo(scenario, 10**9, chunk=10**9)
+    assert info.value.field == "chunk" and "chunks of 1,000,000,000 paths" in info.value.reason
+    with pytest.raises(InputError, match=r"at most 2,147,483,647 \(a path's index is an FMI Integer") as info:
         run_monte_carlo(scenario, 10**12)
-    assert info.value.field == "paths" and "10" in info.value.reason
+    assert info.value.field == "paths"
     with pytest.raises(InputError, match="kept paths of 600 steps need about") as info:
         simulate(scenario, 10**9)
     assert info.value.field == "paths"

@@ -58,9 +58,9 @@ def test_monte_carlo_matches_exact_moments_on_example2_at_a_small_step(scenarios
     scenario = scenarios["example2"].replace(h=0.002)
     mc = run_monte_carlo(scenario, 10_000)
     moments = exact_moments(scenario, mc.design)
-    eqe, eqe_se = mc.expectation(mc.integral("eQe").sum(axis=1))
+    eqe, eqe_se = mc.integral("eQe", stages=(1, 2, 3))
     assert abs(eqe - moments.integral("eQe", riemann=True).sum()) < 3 * eqe_se
-    final, final_se = mc.expectation(mc.final_x2)
+    final, final_se = mc.final_x2()
     assert abs(final - np.trace(moments.second[-1][:3, :3])) < 3 * final_se
 
 
@@ -71,9 +71,9 @@ def test_monte_carlo_agrees_with_the_moments_of_its_own_scheme_at_the_scenarios_
     mc = run_monte_carlo(scenario, 20_000, scheme=scheme, design=design)
     moments = scheme_moments(scenario, design, scheme=scheme)
     for quantity in ("e2", "eQe", "uRu"):
-        value, se = mc.expectation(mc.integral(quantity).sum(axis=1))
+        value, se = mc.integral(quantity, stages=(1, 2, 3))
         assert abs(value - moments.integral(quantity).sum()) < 3 * se, (quantity, value, se)
-    final, final_se = mc.expectation(mc.final_x2)
+    final, final_se = mc.final_x2()
     assert abs(final - np.trace(moments.second[-1][:scenario.n, :scenario.n])) < 3 * final_se
     # and the mean is exact: no sampling error separates it from the Monte Carlo mean but the noise's
     spread = np.sqrt(np.maximum(np.diagonal(mc.second - np.einsum("ki,kj->kij", mc.mean, mc.mean), axis1=1, axis2=2),

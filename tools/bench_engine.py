@@ -4,20 +4,28 @@
 
 Compares, on the same closed loop and the same Brownian increments:
   * the vectorised driver with the compiled (numba) kernel — end to end, and
-    the kernel alone (increments already drawn);
+    the kernel alone (increments already drawn) — the kernel generated for the
+    loop's dimensions against the general one it replaced (the baseline, run
+    here too), with their ratio;
   * the vectorised numpy driver (the reference implementation);
   * a straightforward per-path Python loop over the same step functions;
   * sdeint (itoEuler, handed our increments), if it is installed;
 and reports the cost of drawing the increments themselves: one stream per
 path, derived from the run's SeedSequence (the reproducibility contract),
 drawn by the compiled streams, and by a numpy Generator per path (the same
-numbers). Nothing here is asserted.
+numbers). Then the peak memory of a whole Monte Carlo run of 10⁵ and 10⁶ paths
+(each in a fresh process), and the kernel's scaling with the state dimension
+(n = 2, 6, 12, 24, random stable plants) in path-steps/s and in the floating-
+point operations per second the kernel's own count of its arithmetic gives.
+Nothing here is asserted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 import warnings
 
@@ -41,10 +49,15 @@ def measure(paths: int, loop_paths: int) -> dict:
     steps = times.size - 1
     report = {"scenario": "example3", "steps": steps, "paths": paths}
 
-    run_monte_carlo(scenario, 256, design=design, engine="numba")  # compile once, outside the timing
-    started = time.perf_counter()
-    run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000))
-    report["kernel_end_to_end"] = rate(paths * steps, time.perf_counter() - started)
+    for label, limit in (("kernel_end_to_end_general", 0), ("kernel_end_to_end", kernel.UNROLLED_LIMIT)):
+        default, kernel.UNROLLED_LIMIT = kernel.UNROLLED_LIMIT, limit  # 0: every n takes the general kernel
+        try:
+            run_monte_carlo(scenario, 256, design=design, engine="numba")  # compile once, outside the timing
+            started = time.perf_counter()
+            run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000))
+            report[label] = rate(paths * steps, time.perf_counter() - started)
+        finally:
+            kernel.UNROLLED_LIMIT = default
 
     started = time.perf_counter()
     inputs = exogenous_inputs(scenario, times, paths)
@@ -60,11 +73,13 @@ def measure(paths: int, loop_paths: int) -> dict:
     report["increments_numpy_generators"] = rate(numpy_paths * steps, time.perf_counter() - started)
     loop = closed_loop(scenario, design)
     maps = step_maps(loop)
-    for second_moments in (True, False):
-        started = time.perf_counter()
-        kernel.accumulate(loop, maps, inputs.dW, second_moments=second_moments)
-        key = "kernel_only" + ("" if second_moments else "_without_second_moments")
-        report[key] = rate(paths * steps, time.perf_counter() - started)
+    for unrolled in (False, True):
+        for second_moments in (True, False):
+            started = time.perf_counter()
+            kernel.accumulate(loop, maps, inputs.dW, second_moments=second_moments, unrolled=unrolled)
+            key = "kernel_only" + ("" if unrolled else "_general") + ("" if second_moments else
+                                                                      "_without_second_moments")
+            report[key] = rate(paths * steps, time.perf_counter() - started)
 
     started = time.perf_counter()
     run_monte_carlo(scenario, numpy_paths, design=design, engine="numpy", chunk=numpy_paths)
@@ -81,6 +96,70 @@ def measure(paths: int, loop_paths: int) -> dict:
     except ImportError:
         report["sdeint"] = None
     return report
+
+
+def peak_memory(paths: int) -> float:
+    """Peak resident memory in MiB of a fresh process running a Monte Carlo of ``paths`` paths on Example 3."""
+    script = ("import resource, fmu_hinf; s = fmu_hinf.load_scenario('example3'); "
+              f"fmu_hinf.run_monte_carlo(s, {paths}); "
+              "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    return float(done.stdout.split()[-1])
+
+
+def scaled_scenario(n: int):
+    """A random stable plant of n states and a random stable reference. The kernel's speed does not depend on
+    the gains, so the samples are random (one trajectory's samples are ill-conditioned beyond a few states)
+    and the design is discounted past the estimate's abscissa."""
+    from fmu_hinf.core.estimation import estimate
+    from fmu_hinf.core.scenario import Scenario
+    from fmu_hinf.core.signals import SIGNALS, parse_signal
+    from fmu_hinf.core.systems import Plant
+    rng = np.random.default_rng(n)
+
+    def stable(size):
+        A = rng.standard_normal((size, size)) / np.sqrt(size)
+        return A - (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(size)
+
+    nu = max(1, n // 2)
+    plant = Plant(A=stable(n), B=rng.standard_normal((n, nu)), B1=rng.standard_normal((n, 1)),
+                  A1=0.1 * rng.standard_normal((n, n)) / np.sqrt(n), B2=0.1 * rng.standard_normal((n, 1)),
+                  x0=rng.standard_normal(n))
+    Ar, times = stable(n), 0.05 * np.arange(2 * n + 2)
+    samples = rng.standard_normal((n, times.size))
+    abscissa = np.linalg.eigvals(estimate(times, samples).Ar_hat).real.max()
+    disturbances = {name: parse_signal(name, "zero", 1) for name in SIGNALS}
+    return Scenario(name=f"n{n}", title="", plant=plant, B3=rng.standard_normal((n, 1)), Ar_true=Ar, replay=True,
+                    Q=np.eye(n), R=np.eye(nu), rho=50.0, times=times, Xr=samples, T1=times[-1] + 2.0,
+                    Tf=times[-1] + 4.0, h=0.01, disturbances=disturbances).replace(
+        theorem3="min-norm", discount=max(0.0, abscissa) + 0.5)
+
+
+def kernel_flops(n: int, nu: int) -> int:
+    """Floating-point operations of one path-step as the kernel writes them (an FMA counts two)."""
+    update = 3 * 2 * n * n + 6 * n           # x⁺ = (M0 x + b0) + (M1 x + b1) ΔW + (M2 x + b2)(ΔW² − h)
+    integrands = 3 * n + 2 * n * n + 2 * nu * n + 2 * nu * nu + 12   # e, |e|², e'Qe, u, u'Ru, sqrt, five sums
+    moments = n + n * (n + 1)                # Σ x and Σ x x' (upper triangle)
+    return update + integrands + moments
+
+
+def scaling(paths: int) -> list[dict]:
+    rows = []
+    for n in (2, 6, 12, 24):
+        scenario = scaled_scenario(n)
+        design = design_scenario(scenario)
+        loop = closed_loop(scenario, design)
+        maps = step_maps(loop)
+        dW = exogenous_inputs(scenario, scenario.grid(), paths).dW
+        kernel.accumulate(loop, maps, dW[:256])  # compile once, outside the timing
+        started = time.perf_counter()
+        kernel.accumulate(loop, maps, dW)
+        per_second = rate(paths * dW.shape[1], time.perf_counter() - started)
+        flops = kernel_flops(n, scenario.plant.nu)
+        rows.append({"n": n, "nu": scenario.plant.nu, "kernel": "generated" if n <= kernel.UNROLLED_LIMIT
+                     else "general", "path_steps_per_second": per_second, "flops_per_path_step": flops,
+                     "gflops": per_second * flops / 1e9})
+    return rows
 
 
 def sdeint_loop(scenario, design, times, paths: int) -> float:
@@ -113,14 +192,19 @@ def main() -> None:
     args = parser.parse_args()
     warnings.filterwarnings("ignore", module="cvxpy")
     report = measure(args.paths, args.loop_paths)
+    report["peak_memory_mib"] = {str(paths): peak_memory(paths) for paths in (10 ** 5, 10 ** 6)}
+    report["scaling"] = scaling(min(args.paths, 50_000))
     if args.json:
         print(json.dumps(report, indent=2))
         return
     loop = report["per_path_loop"]
     print(f"Example 3: {report['steps']} steps, {report['paths']} paths (path-steps per second; × = per-path loop)")
     rows = [("compiled kernel, end to end (increments drawn too)", "kernel_end_to_end"),
+            ("  baseline: the general kernel, end to end", "kernel_end_to_end_general"),
             ("compiled kernel alone", "kernel_only"),
+            ("  baseline: the general kernel alone", "kernel_only_general"),
             ("compiled kernel alone, no per-step second moments", "kernel_only_without_second_moments"),
+            ("  baseline: the general kernel alone, no second moments", "kernel_only_general_without_second_moments"),
             ("numpy vectorised driver (reference)", "numpy_vectorised"),
             ("per-path Python loop, same step functions", "per_path_loop"),
             ("sdeint itoEuler, per path", "sdeint"),
@@ -133,6 +217,16 @@ def main() -> None:
             print(f"  {label:58s} not installed")
         else:
             print(f"  {label:58s} {value:10.3g}   {value / loop:8.0f}×")
+    print(f"  generated / general kernel: {report['kernel_only'] / report['kernel_only_general']:.2f}× alone, "
+          f"{report['kernel_end_to_end'] / report['kernel_end_to_end_general']:.2f}× end to end")
+    memory = report["peak_memory_mib"]
+    print("Peak resident memory of a whole run (fresh process): "
+          + ", ".join(f"{int(paths):,} paths {mib:.0f} MiB" for paths, mib in memory.items()))
+    print("Kernel scaling with n (random stable plants, nu = n/2):")
+    print("     n  kernel      path-steps/s   flops/path-step   GFLOP/s")
+    for row in report["scaling"]:
+        print(f"  {row['n']:4d}  {row['kernel']:9s}  {row['path_steps_per_second']:12.3g}   "
+              f"{row['flops_per_path_step']:15d}   {row['gflops']:7.1f}")
 
 
 if __name__ == "__main__":

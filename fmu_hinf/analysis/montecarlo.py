@@ -19,6 +19,41 @@ from .noise import exogenous_inputs
 from .performance import QUANTITIES, require_finite, rms, stage_durations, star_sides
 
 ENGINES = ("auto", "numpy", "numba")
+MAX_PATHS = 2 ** 31 - 1
+"""The most paths of a run: path k draws the stream every executor draws for path k, FMUs included."""
+
+
+PER_PATH = ("integrals", "zPz_tN", "zPz_T1", "final_x2")
+"""What is measured on each path, in this order: the 15 stage integrals (:data:`QUANTITIES` × stages,
+row-major), ``x̃(tN)'P2x̃(tN)``, ``x̃(T1)'P3x̃(T1)`` and ``|x(Tf)|²``. Every statistic reported is a linear
+function of it, so its mean and covariance over the paths — kept while the chunks stream by — are all that
+a run keeps: memory does not grow with the number of paths."""
+
+_SIZE = len(QUANTITIES) * 3 + 3
+_INTEGRAL, _ZPZ_TN, _ZPZ_T1, _FINAL = slice(0, len(QUANTITIES) * 3), _SIZE - 3, _SIZE - 2, _SIZE - 1
+
+
+class PathStatistics:
+    """Mean and covariance of the per-path measurements, merged chunk by chunk (Chan, Golub and LeVeque's
+    pairwise update: exact, with no sum of squares to cancel)."""
+
+    def __init__(self):
+        self.count, self.mean, self.centred = 0, np.zeros(_SIZE), np.zeros((_SIZE, _SIZE))
+
+    def add(self, block: np.ndarray) -> None:
+        count = block.shape[0]
+        mean = block.mean(axis=0)
+        deviations = block - mean
+        delta, total = mean - self.mean, self.count + count
+        self.centred += deviations.T @ deviations + np.outer(delta, delta) * (self.count * count / total)
+        self.mean = self.mean + delta * (count / total)
+        self.count = total
+
+    @staticmethod
+    def measurements(integrals, zPz_tN, zPz_T1, final_x2) -> np.ndarray:
+        """(paths, 18): a chunk's measurements in the order of :data:`PER_PATH`."""
+        paths = final_x2.shape[0]
+        return np.column_stack([np.moveaxis(integrals, 1, 0).reshape(paths, -1), zPz_tN, zPz_T1, final_x2])
 
 
 @dataclass(frozen=True)
@@ -33,13 +68,8 @@ class MonteCarlo:
     mean, second : (K+1, 2n), (K+1, 2n, 2n) ndarray
         Sample mean and second moment of x̃ per grid point (``second`` is None
         when not accumulated).
-    integrals : (5, paths, 3) ndarray
-        Per path and stage, the integrals of
-        :data:`~fmu_hinf.analysis.performance.QUANTITIES`.
-    zPz_tN, zPz_T1 : (paths,) ndarray
-        ``x̃(tN)'P2x̃(tN)`` and ``x̃(T1)'P3x̃(T1)`` per path.
-    final_x2 : (paths,) ndarray
-        ``|x(Tf)|²`` per path.
+    path_mean, path_covariance : (18,), (18, 18) ndarray
+        Mean and sample covariance over the paths of the per-path measurements (:data:`PER_PATH`).
     design : Design
     """
 
@@ -48,10 +78,8 @@ class MonteCarlo:
     stage: np.ndarray
     mean: np.ndarray
     second: np.ndarray | None
-    integrals: np.ndarray
-    zPz_tN: np.ndarray
-    zPz_T1: np.ndarray
-    final_x2: np.ndarray
+    path_mean: np.ndarray
+    path_covariance: np.ndarray
     design: Design
 
     @property
@@ -59,29 +87,47 @@ class MonteCarlo:
         """Length of each stage."""
         return stage_durations(self.t, self.stage)
 
-    def integral(self, name: str) -> np.ndarray:
-        """(paths, 3): one of :data:`~fmu_hinf.analysis.performance.QUANTITIES` per path and stage."""
-        return self.integrals[QUANTITIES.index(name)]
+    def estimate(self, coefficients) -> tuple[np.ndarray, np.ndarray]:
+        """Mean over the paths of ``coefficients · measurements`` and its standard error (``coefficients``:
+        (18,) or (m, 18))."""
+        coefficients = np.asarray(coefficients, dtype=float)
+        variance = np.einsum("...i,ij,...j->...", coefficients, self.path_covariance, coefficients)
+        return coefficients @ self.path_mean, np.sqrt(np.maximum(variance, 0.0) / self.paths)
 
-    def expectation(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Sample mean over paths and its standard error (axis 0)."""
-        values = np.asarray(values)
-        return values.mean(axis=0), values.std(axis=0, ddof=1) / np.sqrt(self.paths)
+    def integral(self, name: str, stages=None) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and standard error of one of :data:`QUANTITIES` per stage ((3,) each), or summed over
+        ``stages`` (a tuple of stage numbers; then scalars)."""
+        coefficients = np.zeros((3, _SIZE))
+        for column in range(3):
+            coefficients[column, QUANTITIES.index(name) * 3 + column] = 1.0
+        if stages is not None:
+            coefficients = coefficients[[stage - 1 for stage in stages]].sum(axis=0)
+        return self.estimate(coefficients)
+
+    def final_x2(self) -> tuple[float, float]:
+        """Mean and standard error of ``|x(Tf)|²``."""
+        coefficients = np.zeros(_SIZE)
+        coefficients[_FINAL] = 1.0
+        return tuple(map(float, self.estimate(coefficients)))
 
     def stage_mean_e(self) -> tuple[np.ndarray, np.ndarray]:
         """Time-averaged |e| per stage, averaged over paths, with standard errors."""
-        return self.expectation(self.integral("abs_e") / self.durations)
+        mean, se = self.integral("abs_e")
+        return mean / self.durations, se / self.durations
 
     def stage_rms_e(self) -> tuple[np.ndarray, np.ndarray]:
         """``sqrt(E (1/T_s)∫_s |e|² dt)`` per stage, with delta-method standard errors."""
-        mean_square, se = self.expectation(self.integral("e2") / self.durations)
-        value = rms(mean_square, 1.0)
-        return value, se / (2 * value)
+        mean, se = self.integral("e2")
+        value = rms(mean / self.durations, 1.0)
+        return value, se / self.durations / (2 * value)
 
     def star(self, rho: float, stage: int, effort: bool) -> tuple[tuple[float, float], tuple[float, float]]:
         """((LHS, se), (RHS, se)) of (★) on stage 2 or 3 (see :mod:`~fmu_hinf.analysis.performance`)."""
-        lhs, rhs = star_sides(self.integrals, self.zPz_tN if stage == 2 else self.zPz_T1, rho, stage, effort)
-        return tuple(map(float, self.expectation(lhs))), tuple(map(float, self.expectation(rhs)))
+        # (★)'s sides are linear in the measurements: read their coefficients off the basis of measurements
+        basis = np.eye(_SIZE)
+        integrals = np.moveaxis(basis[:, _INTEGRAL].reshape(_SIZE, len(QUANTITIES), 3), 0, 1)
+        lhs, rhs = star_sides(integrals, basis[:, _ZPZ_TN if stage == 2 else _ZPZ_T1], rho, stage, effort)
+        return tuple(map(float, self.estimate(lhs))), tuple(map(float, self.estimate(rhs)))
 
 
 def design_on_common_reference(scenario: Scenario, times: np.ndarray, xr: np.ndarray) -> Design:
@@ -142,10 +188,14 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     if engine not in ENGINES:
         raise InputError("engine", f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     paths, chunk = as_count("paths", paths, minimum=2, why="a standard error needs two"), as_count("chunk", chunk)
+    if paths > MAX_PATHS:
+        raise InputError("paths", f"at most {MAX_PATHS:,} (a path's index is an FMI Integer, which the "
+                                  f"ExogenousSource FMU's 'path' carries), got {paths:,}")
     steps, n = scenario.grid().size - 1, scenario.n
-    # per path: 5 integrals × 3 stages and 3 quadratic forms; per chunk: the increments and the states
-    check_memory("paths", 8.0 * (18 * paths + min(chunk, paths) * (steps + 1) * (3 * n + scenario.nv + 2)),
-                 f"{paths} paths of {steps} steps")
+    # only a chunk is ever held: its increments, states and measurements (the paths' statistics are streamed)
+    block = min(chunk, paths)
+    check_memory("chunk", 8.0 * block * ((steps + 1) * (3 * n + scenario.nv + 2) + 2 * _SIZE),
+                 f"chunks of {block:,} paths of {steps} steps")
     fast = engine == "numba" or (engine == "auto" and kernel.available() and scenario.deterministic)
     if fast and not scenario.deterministic:
         raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")
@@ -156,7 +206,7 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     n = scenario.n
     sum_z = np.zeros((steps + 1, 2 * n))
     sum_zz = np.zeros((steps + 1, 2 * n, 2 * n)) if second_moments else None
-    integrals, z_tN, z_T1, final_x2 = [], [], [], []
+    statistics = PathStatistics()
     loop = maps = None
     # the kernel is done with a chunk's increments when it returns, so the chunks share one buffer
     dW_buffer = np.empty((min(chunk, paths), steps)) if fast else None
@@ -183,15 +233,11 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
         sum_z += block_z
         if second_moments:
             sum_zz += block_zz
-        integrals.append(block_integrals)
-        z_tN.append(block_tN)
-        z_T1.append(block_T1)
-        final_x2.append(block_x2)
+        statistics.add(PathStatistics.measurements(block_integrals, ((block_tN @ design.P2) * block_tN).sum(axis=1),
+                                                   ((block_T1 @ design.P3) * block_T1).sum(axis=1), block_x2))
         if progress is not None:
             progress(block)
-    z_tN, z_T1 = np.concatenate(z_tN), np.concatenate(z_T1)
     require_finite("the Monte Carlo mean of x̃", times, sum_z)
     stage = stage_schedule(times, scenario.tN, scenario.T1)
     return MonteCarlo(paths, times, stage, sum_z / paths, None if sum_zz is None else sum_zz / paths,
-                      np.concatenate(integrals, axis=1), ((z_tN @ design.P2) * z_tN).sum(axis=1),
-                      ((z_T1 @ design.P3) * z_T1).sum(axis=1), np.concatenate(final_x2), design)
+                      statistics.mean, statistics.centred / (paths - 1), design)

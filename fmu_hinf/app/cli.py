@@ -86,7 +86,7 @@ def _montecarlo(args) -> int:
     star_exact, final_exact = exact["exact"]["star"], exact["exact"]["final"]
     rms, rms_se = mc.stage_rms_e()
     mean, mean_se = mc.stage_mean_e()
-    final = tuple(map(float, mc.expectation(mc.final_x2)))
+    final = mc.final_x2()
     summary = {
         "scenario": scenario.name, "paths": args.paths, "seed": scenario.seed,
         "scheme": scheme, "antithetic": args.antithetic,
