@@ -14,7 +14,7 @@ and reports the cost of drawing the increments themselves: one stream per
 path, derived from the run's SeedSequence (the reproducibility contract),
 drawn by the compiled streams, and by a numpy Generator per path (the same
 numbers). Then the peak memory of a whole Monte Carlo run of 10⁵ and 10⁶ paths
-(each in a fresh process), and the kernel's scaling with the state dimension
+(the arrays it allocates, traced), and the kernel's scaling with the state dimension
 (n = 2, 6, 12, 24, random stable plants) in path-steps/s and in the floating-
 point operations per second the kernel's own count of its arithmetic gives.
 Nothing here is asserted.
@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import time
 import warnings
 
@@ -99,12 +97,17 @@ def measure(paths: int, loop_paths: int) -> dict:
 
 
 def peak_memory(paths: int) -> float:
-    """Peak resident memory in MiB of a fresh process running a Monte Carlo of ``paths`` paths on Example 3."""
-    script = ("import resource, fmu_hinf; s = fmu_hinf.load_scenario('example3'); "
-              f"fmu_hinf.run_monte_carlo(s, {paths}); "
-              "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
-    return float(done.stdout.split()[-1])
+    """Peak MiB of the arrays a Monte Carlo run of ``paths`` paths on Example 3 allocates (numpy reports its
+    allocations to tracemalloc), the kernel compiled beforehand."""
+    import tracemalloc
+    scenario = load_scenario("example3")
+    run_monte_carlo(scenario, 256)
+    tracemalloc.start()
+    try:
+        run_monte_carlo(scenario, paths)
+        return tracemalloc.get_traced_memory()[1] / 2 ** 20
+    finally:
+        tracemalloc.stop()
 
 
 def scaled_scenario(n: int):
@@ -220,7 +223,7 @@ def main() -> None:
     print(f"  generated / general kernel: {report['kernel_only'] / report['kernel_only_general']:.2f}× alone, "
           f"{report['kernel_end_to_end'] / report['kernel_end_to_end_general']:.2f}× end to end")
     memory = report["peak_memory_mib"]
-    print("Peak resident memory of a whole run (fresh process): "
+    print("Peak memory of the arrays of a whole run (traced): "
           + ", ".join(f"{int(paths):,} paths {mib:.0f} MiB" for paths, mib in memory.items()))
     print("Kernel scaling with n (random stable plants, nu = n/2):")
     print("     n  kernel      path-steps/s   flops/path-step   GFLOP/s")
