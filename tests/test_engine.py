@@ -122,6 +122,21 @@ def test_the_generated_kernel_equals_the_general_one_and_a_path_is_the_same_what
         np.testing.assert_array_equal(np.concatenate([first[part], rest[part]]), unrolled[part])
 
 
+@pytest.mark.parametrize("antithetic", [False, True])
+def test_the_kernel_drawing_its_own_increments_draws_each_paths_stream_bit_for_bit(scenarios, designs, antithetic):
+    from fmu_hinf.analysis import kernel
+    from fmu_hinf.analysis.closed_loop import closed_loop, step_maps
+    from fmu_hinf.analysis.noise import exogenous_inputs
+    scenario = scenarios["example2"]
+    loop = closed_loop(scenario, designs["example2"])
+    maps = step_maps(loop)
+    dW = exogenous_inputs(scenario, scenario.grid(), 301, first_path=41, antithetic=antithetic).dW
+    drawn = kernel.accumulate(loop, maps, dW)
+    inside = kernel.accumulate(loop, maps, streams=(scenario.seed, 41, 301, antithetic))
+    for got, want in zip(inside[:4], drawn[:4]):  # every path's integrals and states
+        np.testing.assert_array_equal(got, want)
+
+
 def test_the_kernel_designs_on_the_common_reference_what_the_engine_designs(scenarios, designs):
     run = run_monte_carlo(scenarios["example1"], 64, engine="numba")
     assert np.array_equal(run.design.K2, designs["example1"].K2)

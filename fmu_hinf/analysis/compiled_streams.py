@@ -161,29 +161,42 @@ if numba is not None:
                 if (_FI[index - 1] - _FI[index]) * uniform + _FI[index] < np.exp(-0.5 * x * x):
                     return hi, lo, x
 
+    @_inline
+    def path_stream(seed_words, purpose_words, path, antithetic):
+        """The generator of one path — ``PCG64(SeedSequence(seed, spawn_key=(purpose, source)))`` with
+        ``source`` the path or, antithetic, its even partner — as (hi, lo, inc_hi, inc_lo), and the sign of
+        its draws (odd antithetic paths are negated). :func:`standard_normal` draws from it."""
+        head = max(seed_words.size, 4)  # a spawn key pads the run entropy to the pool size
+        source = path - path % 2 if antithetic else path
+        path_words = 1
+        remaining = source >> 32
+        while remaining > 0:
+            path_words += 1
+            remaining >>= 32
+        entropy = np.zeros(head + purpose_words.size + path_words, dtype=np.uint64)
+        entropy[:seed_words.size] = seed_words
+        entropy[head:head + purpose_words.size] = purpose_words
+        remaining = source
+        for word in range(path_words):
+            entropy[head + purpose_words.size + word] = _u64(remaining & 0xFFFFFFFF)
+            remaining >>= 32
+        hi, lo, inc_hi, inc_lo = _pcg64(_seed_state(entropy))
+        return hi, lo, inc_hi, inc_lo, -1.0 if antithetic and path % 2 else 1.0
+
+    standard_normal = _standard_normal
+
     @numba.njit(cache=True, parallel=True)
     def _increments(seed_words, purpose_words, first_path, paths, scale, antithetic, out):
-        head = max(seed_words.size, 4)  # a spawn key pads the run entropy to the pool size
         for row in numba.prange(paths):
-            path = first_path + row
-            source = path - path % 2 if antithetic else path
-            path_words = 1
-            remaining = source >> 32
-            while remaining > 0:
-                path_words += 1
-                remaining >>= 32
-            entropy = np.zeros(head + purpose_words.size + path_words, dtype=np.uint64)
-            entropy[:seed_words.size] = seed_words
-            entropy[head:head + purpose_words.size] = purpose_words
-            remaining = source
-            for word in range(path_words):
-                entropy[head + purpose_words.size + word] = _u64(remaining & 0xFFFFFFFF)
-                remaining >>= 32
-            hi, lo, inc_hi, inc_lo = _pcg64(_seed_state(entropy))
-            sign = -1.0 if antithetic and path % 2 else 1.0
+            hi, lo, inc_hi, inc_lo, sign = path_stream(seed_words, purpose_words, first_path + row, antithetic)
             for k in range(scale.size):
                 hi, lo, normal = _standard_normal(hi, lo, inc_hi, inc_lo)
                 out[row, k] = sign * normal * scale[k]
+
+
+def stream_words(seed: int, purpose: int) -> tuple[np.ndarray, np.ndarray]:
+    """The seed's and the purpose's 32-bit words as :func:`path_stream` takes them."""
+    return uint32_words(int(seed)).astype(np.uint64), uint32_words(int(purpose)).astype(np.uint64)
 
 
 def normals_times_scale(seed: int, purpose: int, scale: np.ndarray, paths: int, first_path: int = 0,
@@ -195,6 +208,6 @@ def normals_times_scale(seed: int, purpose: int, scale: np.ndarray, paths: int, 
     (paths, K) float64 array to fill.
     """
     out = np.empty((int(paths), scale.size)) if out is None else out
-    _increments(uint32_words(int(seed)).astype(np.uint64), uint32_words(int(purpose)).astype(np.uint64),
-                int(first_path), int(paths), np.ascontiguousarray(scale, dtype=float), bool(antithetic), out)
+    _increments(*stream_words(seed, purpose), int(first_path), int(paths), np.ascontiguousarray(scale, dtype=float),
+                bool(antithetic), out)
     return out

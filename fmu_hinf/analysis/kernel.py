@@ -199,13 +199,15 @@ def _unrolled_source(n: int, nu: int) -> str:
 
     With the dimensions fixed, one loop over the paths of a block holds all the arithmetic of a step, so the
     compiler vectorises it across paths with the state in registers, instead of a pass over a block's arrays
-    per matrix entry as in :func:`_kernel`. The arithmetic is the same, term for term.
+    per matrix entry as in :func:`_kernel`. The arithmetic is the same up to its order (e'Qe and u'Ru sum the upper triangle).
     """
     X, N = range(n), range(nu)
     lines = [
         "def kernel(x0, xr, h, stage, index, M0, M1, M2, b0, b1, b2, Kx, ur, dW, Q, R, v2_sum, second_moments,",
-        "           threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz):",
-        "    steps, paths = h.size, dW.shape[0]",
+        "           threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz, draw, seed_words, purpose_words,",
+        "           first_path, paths, antithetic):",
+        "    steps = h.size",
+        "    scale = np.sqrt(h)",
         "    per_thread = (paths + threads - 1) // threads",
         "    for thread in numba.prange(threads):",
         "        start, stop = thread * per_thread, min(paths, (thread + 1) * per_thread)",
@@ -218,6 +220,13 @@ def _unrolled_source(n: int, nu: int) -> str:
         "                x[i, :] = x0[i]",
         "            local = np.zeros((5, 3, BLOCK))",
         "            increments = np.zeros(BLOCK)",
+        # with draw, each path's increments come from its own stream here, the numbers brownian_increments draws
+        "            state_hi, state_lo = np.zeros(BLOCK, np.uint64), np.zeros(BLOCK, np.uint64)",
+        "            add_hi, add_lo, sign = np.zeros(BLOCK, np.uint64), np.zeros(BLOCK, np.uint64), np.ones(BLOCK)",
+        "            if draw:",
+        "                for p in range(width):",
+        "                    state_hi[p], state_lo[p], add_hi[p], add_lo[p], sign[p] = path_stream(",
+        "                        seed_words, purpose_words, first_path + block_start + p, antithetic)",
         "            seen_tN, seen_T1 = False, False",
         "            for k in range(steps + 1):",
     ]
@@ -262,22 +271,29 @@ def _unrolled_source(n: int, nu: int) -> str:
     lines += [f"                r{i} = xr[k, {i}]" for i in X]
     lines += [f"                k{a}_{j} = Kx[column, {a}, {j}]" for a in N for j in X]
     lines += [f"                w{a} = ur[k, {a}]" for a in N]
-    lines += [f"                Q{i}_{j} = Q[{j}, {i}]" for i in X for j in X]
-    lines += [f"                R{a}_{b} = R[{b}, {a}]" for a in N for b in N]
-    lines += ["                for p in range(width):",
-              "                    increments[p] = dW[block_start + p, k]",
+    lines += [f"                Q{i}_{j} = {'' if i == j else '2.0 * '}Q[{i}, {j}]" for i in X for j in X if j >= i]
+    lines += [f"                R{a}_{b} = {'' if a == b else '2.0 * '}R[{a}, {b}]" for a in N for b in N if b >= a]
+    lines += ["                if draw:",
+              "                    for p in range(width):",
+              "                        state_hi[p], state_lo[p], normal = standard_normal(state_hi[p], state_lo[p],",
+              "                                                                           add_hi[p], add_lo[p])",
+              "                        increments[p] = sign[p] * normal * scale[k]",
+              "                else:",
+              "                    for p in range(width):",
+              "                        increments[p] = dW[block_start + p, k]",
               "                for p in range(BLOCK):",
               "                    increment = increments[p]",
               "                    second = increment * increment - step"]
     lines += [f"                    y{i} = x[{i}, p]" for i in X]
     lines += [f"                    e{i} = y{i} - r{i}" for i in X]
     lines += ["                    ee = " + " + ".join(f"e{i} * e{i}" for i in X)]
-    # e'Qe and u'Ru as the kernel above sums them: (Σ_j Q[j, i] e_j) e_i, i ascending
-    lines += ["                    eqe = " + " + ".join("(" + " + ".join(f"Q{i}_{j} * e{j}" for j in X) + f") * e{i}"
-                                               for i in X)]
+    # e'Qe and u'Ru over the upper triangle (Q and R are symmetric: the scenario checks it), the off-diagonal
+    # weights doubled once per step
+    lines += ["                    eqe = " + " + ".join(f"e{i} * (" + " + ".join(f"Q{i}_{j} * e{j}" for j in X if j >= i)
+                                               + ")" for i in X)]
     lines += [f"                    u{a} = w{a} + " + " + ".join(f"k{a}_{j} * y{j}" for j in X) for a in N]
-    lines += ["                    uru = " + " + ".join("(" + " + ".join(f"R{a}_{b} * u{b}" for b in N) + f") * u{a}"
-                                               for a in N)]
+    lines += ["                    uru = " + " + ".join(f"u{a} * (" + " + ".join(f"R{a}_{b} * u{b}" for b in N if b >= a)
+                                               + ")" for a in N)]
     lines += ["                    local[0, column, p] += np.sqrt(ee) * step",
               "                    local[1, column, p] += ee * step",
               "                    local[2, column, p] += eqe * step",
@@ -313,9 +329,14 @@ def _unrolled_kernel(n: int, nu: int):
         import sys
         import tempfile
         from pathlib import Path
+        from . import compiled_streams
         source = ("# generated by fmu_hinf.analysis.kernel._unrolled_source; do not edit\n"
-                  "import numba\nimport numpy as np\n\n" + _unrolled_source(n, nu))
-        digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+                  "import numba\nimport numpy as np\n\n"
+                  "from fmu_hinf.analysis.compiled_streams import path_stream, standard_normal\n\n"
+                  + _unrolled_source(n, nu))
+        # numba's cache does not see the streams' source, which the kernel inlines: the name does
+        streams = Path(compiled_streams.__file__).read_bytes()
+        digest = hashlib.sha256(source.encode() + streams).hexdigest()[:16]
         folder = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fmu-hinf" / "kernels"
         try:
             folder.mkdir(parents=True, exist_ok=True)
@@ -336,8 +357,13 @@ def _unrolled_kernel(n: int, nu: int):
     return _unrolled[key]
 
 
-def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threads: int | None = None,
-               unrolled: bool = True):
+def draws_inside(n: int) -> bool:
+    """Whether the kernel for n states draws the increments itself (the generated kernels do)."""
+    return n <= UNROLLED_LIMIT
+
+
+def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | None = None,
+               second_moments: bool = True, threads: int | None = None, unrolled: bool = True):
     """Run the kernel on a deterministic closed loop; returns (integrals, z_tN, z_T1, final_x2, sum_z, sum_zz).
 
     Parameters
@@ -346,8 +372,11 @@ def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threa
         Deterministic (one reference for all paths, known disturbances).
     maps : StepMaps
         Its step maps (the scheme is theirs).
-    dW : (paths, K) ndarray
+    dW : (paths, K) ndarray, optional
         The increments, as drawn (a block's rows stay in cache).
+    streams : (seed, first_path, paths, antithetic), optional
+        Instead of ``dW``: the kernel draws each path's increments from its own stream, the numbers
+        :func:`~fmu_hinf.analysis.noise.brownian_increments` draws (only where :func:`draws_inside`).
     unrolled : bool
         Run the kernel generated for the loop's dimensions (n ≤ :data:`UNROLLED_LIMIT`); False runs the
         general one (the benchmark's baseline).
@@ -355,12 +384,21 @@ def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threa
     The results are what :class:`~fmu_hinf.analysis.engine.Accumulator` holds
     after the same paths; ``sum_z``, ``sum_zz`` are summed over paths, not averaged.
     """
+    from .compiled_streams import stream_words
+    from ..core.streams import BROWNIAN
     if not loop.deterministic:
         raise ValueError("the compiled kernel needs one reference for all paths and known disturbances")
     n, nu = loop.n, loop.scenario.plant.nu
-    kernel = _unrolled_kernel(n, nu) if unrolled and n <= UNROLLED_LIMIT else _get_kernel()
+    generated = unrolled and n <= UNROLLED_LIMIT
+    if (dW is None) == (streams is None) or (streams is not None and not generated):
+        raise ValueError("give the increments or, to a kernel that draws them, their streams")
+    kernel = _unrolled_kernel(n, nu) if generated else _get_kernel()
     threads = threads or numba.get_num_threads()
-    paths, steps = dW.shape
+    steps = maps.h.size
+    if streams is None:
+        paths, draw, seed, first_path, antithetic = dW.shape[0], False, 0, 0, False
+    else:
+        (seed, first_path, paths, antithetic), draw, dW = streams, True, np.zeros((1, 1))
     xr = loop.reference
     reference = lambda M, c: np.einsum("kij,kj->ki", M[maps.index][:, :n, n:], xr[:-1]) + c[:, :n]  # noqa: E731
     gains = np.stack([stage.gain for stage in loop.stages])
@@ -372,13 +410,16 @@ def accumulate(loop, maps, dW: np.ndarray, *, second_moments: bool = True, threa
     sum_z = np.zeros((threads, steps + 1, 2 * n))
     sum_zz = np.zeros((threads, steps + 1, 2 * n, 2 * n) if second_moments else (threads, 1, 1, 1))
     contiguous = lambda a, dtype=float: np.ascontiguousarray(a, dtype=dtype)  # noqa: E731
-    kernel(contiguous(loop.scenario.plant.x0), contiguous(xr), contiguous(maps.h), contiguous(loop.stage, np.int64),
-           contiguous(maps.index, np.int64), contiguous(maps.M0[:, :n, :n]), contiguous(maps.M1[:, :n, :n]),
-           contiguous(maps.M2[:, :n, :n]), contiguous(reference(maps.M0, maps.c0)),
-           contiguous(reference(maps.M1, maps.c1)), contiguous(reference(maps.M2, maps.c2)),
-           contiguous(gains[:, :, :n]), contiguous(ur), contiguous(dW), contiguous(loop.scenario.Q),
-           contiguous(loop.scenario.R), contiguous((loop.v * loop.v).sum(axis=1)), bool(second_moments), threads,
-           integrals, z_tN, z_T1, final_x2, sum_z, sum_zz)
+    arguments = [contiguous(loop.scenario.plant.x0), contiguous(xr), contiguous(maps.h),
+                 contiguous(loop.stage, np.int64), contiguous(maps.index, np.int64), contiguous(maps.M0[:, :n, :n]),
+                 contiguous(maps.M1[:, :n, :n]), contiguous(maps.M2[:, :n, :n]), contiguous(reference(maps.M0, maps.c0)),
+                 contiguous(reference(maps.M1, maps.c1)), contiguous(reference(maps.M2, maps.c2)),
+                 contiguous(gains[:, :, :n]), contiguous(ur), contiguous(dW), contiguous(loop.scenario.Q),
+                 contiguous(loop.scenario.R), contiguous((loop.v * loop.v).sum(axis=1)), bool(second_moments),
+                 threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz]
+    if generated:
+        arguments += [draw, *stream_words(seed, BROWNIAN), int(first_path), int(paths), bool(antithetic)]
+    kernel(*arguments)
     total_zz = None
     if second_moments:
         total_zz = sum_zz.sum(axis=0)

@@ -192,15 +192,17 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
         raise InputError("paths", f"at most {MAX_PATHS:,} (a path's index is an FMI Integer, which the "
                                   f"ExogenousSource FMU's 'path' carries), got {paths:,}")
     steps, n = scenario.grid().size - 1, scenario.n
-    # only a chunk is ever held: its increments, states and measurements (the paths' statistics are streamed)
-    block = min(chunk, paths)
-    check_memory("chunk", 8.0 * block * ((steps + 1) * (3 * n + scenario.nv + 2) + 2 * _SIZE),
-                 f"chunks of {block:,} paths of {steps} steps")
     fast = engine == "numba" or (engine == "auto" and kernel.available() and scenario.deterministic)
     if fast and not scenario.deterministic:
         raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")
     if fast and not kernel.available():
         raise InputError("engine", "numba is not installed (pip install numba)")
+    inside = fast and kernel.draws_inside(n)
+    # only a chunk is ever held (the paths' statistics are streamed): its measurements, and its increments
+    # unless the kernel draws them itself, and for the numpy engine its states and disturbances too
+    per_path = 2 * _SIZE + (0 if inside else steps) + (0 if fast else (steps + 1) * (3 * n + scenario.nv + 1))
+    block = min(chunk, paths)
+    check_memory("chunk", 8.0 * block * per_path, f"chunks of {block:,} paths of {steps} steps")
     times = scenario.grid()
     steps = times.size - 1
     n = scenario.n
@@ -208,20 +210,24 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     sum_zz = np.zeros((steps + 1, 2 * n, 2 * n)) if second_moments else None
     statistics = PathStatistics()
     loop = maps = None
-    # the kernel is done with a chunk's increments when it returns, so the chunks share one buffer
-    dW_buffer = np.empty((min(chunk, paths), steps)) if fast else None
+    seed = scenario.seed if seed is None else seed
+    # a kernel that draws the increments itself needs no buffer for them; otherwise the kernel is done with a
+    # chunk's increments when it returns, so the chunks share one buffer
+    dW_buffer = np.empty((min(chunk, paths), steps)) if fast and not inside else None
     for first in range(0, paths, chunk):
         block = min(chunk, paths - first)
-        inputs = exogenous_inputs(scenario, times, block, seed=seed, first_path=first, antithetic=antithetic,
-                                  dW_out=None if dW_buffer is None else dW_buffer[:block])
+        if not inside:
+            inputs = exogenous_inputs(scenario, times, block, seed=seed, first_path=first, antithetic=antithetic,
+                                      dW_out=None if dW_buffer is None else dW_buffer[:block])
         if fast:
             if loop is None:
                 if design is None:
                     design = design_on_common_reference(scenario, times, common_reference(scenario))
                 loop = closed_loop(scenario, design)
                 maps = step_maps(loop, scheme)
+            increments = {"streams": (seed, first, block, antithetic)} if inside else {"dW": inputs.dW}
             block_integrals, block_tN, block_T1, block_x2, block_z, block_zz = kernel.accumulate(
-                loop, maps, inputs.dW, second_moments=second_moments)
+                loop, maps, second_moments=second_moments, **increments)
         else:
             gains = None if design is None else Gains(design.K2, design.K3, design.P2, design.P3)
             controller = HybridController.for_scenario(scenario, gains)
