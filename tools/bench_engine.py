@@ -51,9 +51,12 @@ def measure(paths: int, loop_paths: int) -> dict:
         default, kernel.UNROLLED_LIMIT = kernel.UNROLLED_LIMIT, limit  # 0: every n takes the general kernel
         try:
             run_monte_carlo(scenario, 256, design=design, engine="numba")  # compile once, outside the timing
-            started = time.perf_counter()
-            run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000))
-            report[label] = rate(paths * steps, time.perf_counter() - started)
+            best = float("inf")
+            for _ in range(3):  # the best of three: a run's speed moves with what else the machine does
+                started = time.perf_counter()
+                run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000))
+                best = min(best, time.perf_counter() - started)
+            report[label] = rate(paths * steps, best)
         finally:
             kernel.UNROLLED_LIMIT = default
 
