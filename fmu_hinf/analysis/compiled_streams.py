@@ -134,19 +134,24 @@ if numba is not None:
         return hi, lo, inc_hi, inc_lo
 
     @_inline
-    def _standard_normal(hi, lo, inc_hi, inc_lo):
-        """One N(0, 1) draw as NumPy's Generator makes it; returns the new state and the draw."""
+    def attempt(hi, lo, inc_hi, inc_lo):
+        """The first try of NumPy's ziggurat: the new state, the candidate, whether it is accepted (about 99 %
+        are), and the layer and magnitude :func:`finish` needs otherwise. Branch-free, so a loop of attempts
+        over many streams vectorises."""
+        hi, lo = _step(hi, lo, inc_hi, inc_lo)
+        bits = _output(hi, lo)
+        index = bits & _BYTE
+        bits >>= _S8
+        magnitude = (bits >> _ONE) & _MANTISSA
+        x = float(magnitude) * _WI[np.intp(index)]
+        x = -x if (bits & _ONE) != _u64(0) else x
+        return hi, lo, x, magnitude < _KI[np.intp(index)], index, magnitude
+
+    @_inline
+    def finish(hi, lo, inc_hi, inc_lo, x, index, magnitude):
+        """The rest of NumPy's ziggurat after a rejected :func:`attempt`: the tail, the wedge, and new
+        attempts, as NumPy's loop makes them; returns the new state and the draw."""
         while True:
-            hi, lo = _step(hi, lo, inc_hi, inc_lo)
-            bits = _output(hi, lo)
-            index = np.intp(bits & _BYTE)
-            bits >>= _S8
-            magnitude = (bits >> _ONE) & _MANTISSA
-            x = float(magnitude) * _WI[index]
-            if (bits & _ONE) != _u64(0):
-                x = -x
-            if magnitude < _KI[index]:
-                return hi, lo, x
             if index == 0:
                 while True:
                     hi, lo = _step(hi, lo, inc_hi, inc_lo)
@@ -155,11 +160,22 @@ if numba is not None:
                     yy = -np.log1p(-float(_output(hi, lo) >> _S11) * _TO_DOUBLE)
                     if yy + yy > xx * xx:
                         return hi, lo, (-(_R + xx) if ((magnitude >> _S8) & _ONE) != _u64(0) else _R + xx)
-            else:
-                hi, lo = _step(hi, lo, inc_hi, inc_lo)
-                uniform = float(_output(hi, lo) >> _S11) * _TO_DOUBLE
-                if (_FI[index - 1] - _FI[index]) * uniform + _FI[index] < np.exp(-0.5 * x * x):
-                    return hi, lo, x
+            hi, lo = _step(hi, lo, inc_hi, inc_lo)
+            uniform = float(_output(hi, lo) >> _S11) * _TO_DOUBLE
+            layer = np.intp(index)
+            if (_FI[layer - 1] - _FI[layer]) * uniform + _FI[layer] < np.exp(-0.5 * x * x):
+                return hi, lo, x
+            hi, lo, x, accepted, index, magnitude = attempt(hi, lo, inc_hi, inc_lo)
+            if accepted:
+                return hi, lo, x
+
+    @_inline
+    def _standard_normal(hi, lo, inc_hi, inc_lo):
+        """One N(0, 1) draw as NumPy's Generator makes it; returns the new state and the draw."""
+        hi, lo, x, accepted, index, magnitude = attempt(hi, lo, inc_hi, inc_lo)
+        if accepted:
+            return hi, lo, x
+        return finish(hi, lo, inc_hi, inc_lo, x, index, magnitude)
 
     @_inline
     def path_stream(seed_words, purpose_words, path, antithetic):
@@ -183,7 +199,6 @@ if numba is not None:
         hi, lo, inc_hi, inc_lo = _pcg64(_seed_state(entropy))
         return hi, lo, inc_hi, inc_lo, -1.0 if antithetic and path % 2 else 1.0
 
-    standard_normal = _standard_normal
 
     @numba.njit(cache=True, parallel=True)
     def _increments(seed_words, purpose_words, first_path, paths, scale, antithetic, out):
