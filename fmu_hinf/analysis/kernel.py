@@ -11,6 +11,12 @@ reference; the tests hold the two to 1e-12.
 Layout: paths are the innermost, contiguous axis (``(n, block)`` state
 arrays), so the per-path arithmetic vectorises; one thread per core takes a
 contiguous range of paths and keeps its own partial sums.
+
+Two kernels: for n ≤ :data:`UNROLLED_LIMIT` one generated for the loop's
+dimensions (:func:`_unrolled_source`: every sum written out, one vectorised
+loop per step, the increments drawn inside from each path's stream), written
+to the user's cache folder so numba caches its machine code; above it, the
+general :func:`_kernel`, which takes the increments drawn beforehand.
 """
 
 from __future__ import annotations
@@ -189,7 +195,7 @@ def _get_kernel():
 
 
 UNROLLED_LIMIT = 12
-"""The largest n whose kernel is generated with every product written out (above it, the loops above run)."""
+"""The largest n whose kernel is generated with every product written out (above it, :func:`_kernel` runs)."""
 
 _unrolled = {}
 
@@ -199,7 +205,8 @@ def _unrolled_source(n: int, nu: int) -> str:
 
     With the dimensions fixed, one loop over the paths of a block holds all the arithmetic of a step, so the
     compiler vectorises it across paths with the state in registers, instead of a pass over a block's arrays
-    per matrix entry as in :func:`_kernel`. The arithmetic is the same up to its order (e'Qe and u'Ru sum the upper triangle).
+    per matrix entry as in :func:`_kernel`. The arithmetic is the same up to its order (e'Qe and u'Ru sum the
+    upper triangle). With ``draw`` it also draws each path's increments from the path's own stream.
     """
     X, N = range(n), range(nu)
     lines = [
@@ -249,11 +256,9 @@ def _unrolled_source(n: int, nu: int) -> str:
         lines += [f"                    sum_zz[thread, k, {i}, {n + j}] += s{i} * xr[k, {j}]" for j in X]
         lines += [f"                    sum_zz[thread, k, {n + i}, {n + j}] += width * xr[k, {i}] * xr[k, {j}]"
                   for j in X if j >= i]
-    lines += [
-        "                if k == steps:",
-        "                    break",
-        "                s = stage[k]",
-]
+    lines += ["                if k == steps:",
+              "                    break",
+              "                s = stage[k]"]
     for flag, condition, target in (("seen_tN", "s >= 2", "z_tN"), ("seen_T1", "s == 3", "z_T1")):
         lines += [f"                if {condition} and not {flag}:",
                   f"                    {flag} = True",
