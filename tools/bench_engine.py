@@ -47,14 +47,17 @@ def measure(paths: int, loop_paths: int) -> dict:
     steps = times.size - 1
     report = {"scenario": "example3", "steps": steps, "paths": paths}
 
-    for label, limit in (("kernel_end_to_end_general", 0), ("kernel_end_to_end", kernel.UNROLLED_LIMIT)):
+    for label, limit, second_moments in (("kernel_end_to_end_general", 0, True),
+                                         ("kernel_end_to_end", kernel.UNROLLED_LIMIT, True),
+                                         ("kernel_end_to_end_without_second_moments", kernel.UNROLLED_LIMIT, False)):
         default, kernel.UNROLLED_LIMIT = kernel.UNROLLED_LIMIT, limit  # 0: every n takes the general kernel
         try:
             run_monte_carlo(scenario, 256, design=design, engine="numba")  # compile once, outside the timing
             best = float("inf")
             for _ in range(3):  # the best of three: a run's speed moves with what else the machine does
                 started = time.perf_counter()
-                run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000))
+                run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000),
+                                second_moments=second_moments)
                 best = min(best, time.perf_counter() - started)
             report[label] = rate(paths * steps, best)
         finally:
@@ -206,6 +209,7 @@ def main() -> None:
     loop = report["per_path_loop"]
     print(f"Example 3: {report['steps']} steps, {report['paths']} paths (path-steps per second; × = per-path loop)")
     rows = [("compiled kernel, end to end (increments drawn too)", "kernel_end_to_end"),
+            ("  the same, no per-step second moments (as montecarlo runs)", "kernel_end_to_end_without_second_moments"),
             ("  baseline: the general kernel, end to end", "kernel_end_to_end_general"),
             ("compiled kernel alone", "kernel_only"),
             ("  baseline: the general kernel alone", "kernel_only_general"),

@@ -56,8 +56,9 @@ def _montecarlo(args) -> int:
         print("montecarlo: loading the compiled kernel (the first run after an install compiles it, which takes "
               "up to a minute; it is cached for the runs after)", file=sys.stderr, flush=True)
     with progress(args.paths, "montecarlo", "path") as advance:
+        # the per-point second moments are the costliest statistic, and nothing here prints them
         mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
-                             chunk=args.chunk, progress=advance)
+                             chunk=args.chunk, second_moments=False, progress=advance)
     effort = mc.design.stage3.objective == "effort"
     rho = scenario.rho
     star_mc = [mc.star(rho, stage, effort) for stage in (2, 3)]
