@@ -175,20 +175,10 @@ def ready() -> bool:
     return any(bool(kernel.signatures) for kernel in [_compiled, *_unrolled.values()] if kernel is not None)
 
 
-_store_compiled = None
-
-
-def _get_store_state():
-    global _store_compiled
-    if _store_compiled is None:
-        _store_compiled = numba.njit(cache=True)(_store_state)
-    return _store_compiled
-
-
 def _get_kernel():
     global _compiled, _store_state
     if _compiled is None:
-        _store_state = _get_store_state()
+        _store_state = numba.njit(cache=True)(_store_state)
         # fastmath lets the sums over paths vectorise (reassociation only: results agree to ~1e-15)
         _compiled = numba.njit(parallel=True, cache=True, fastmath=True)(_kernel)
     return _compiled
@@ -370,8 +360,9 @@ def _unrolled_kernel(n: int, nu: int):
     return _unrolled[key]
 
 
-def draws_inside(n: int) -> bool:
-    """Whether the kernel for n states draws the increments itself (the generated kernels do)."""
+def generated(n: int) -> bool:
+    """Whether the kernel for n states is generated for its dimensions; those kernels draw the increments
+    themselves."""
     return n <= UNROLLED_LIMIT
 
 
@@ -389,7 +380,7 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
         The increments, as drawn (a block's rows stay in cache).
     streams : (seed, first_path, paths, antithetic), optional
         Instead of ``dW``: the kernel draws each path's increments from its own stream, the numbers
-        :func:`~fmu_hinf.analysis.noise.brownian_increments` draws (only where :func:`draws_inside`).
+        :func:`~fmu_hinf.analysis.noise.brownian_increments` draws (only where :func:`generated`).
     unrolled : bool
         Run the kernel generated for the loop's dimensions (n ≤ :data:`UNROLLED_LIMIT`); False runs the
         general one (the benchmark's baseline).
@@ -402,10 +393,10 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     if not loop.deterministic:
         raise ValueError("the compiled kernel needs one reference for all paths and known disturbances")
     n, nu = loop.n, loop.scenario.plant.nu
-    generated = unrolled and n <= UNROLLED_LIMIT
-    if (dW is None) == (streams is None) or (streams is not None and not generated):
+    unrolled = unrolled and generated(n)
+    if (dW is None) == (streams is None) or (streams is not None and not unrolled):
         raise ValueError("give the increments or, to a kernel that draws them, their streams")
-    kernel = _unrolled_kernel(n, nu) if generated else _get_kernel()
+    kernel = _unrolled_kernel(n, nu) if unrolled else _get_kernel()
     threads = threads or numba.get_num_threads()
     steps = maps.h.size
     if streams is None:
@@ -430,7 +421,7 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
                  contiguous(gains[:, :, :n]), contiguous(ur), contiguous(dW), contiguous(loop.scenario.Q),
                  contiguous(loop.scenario.R), contiguous((loop.v * loop.v).sum(axis=1)), bool(second_moments),
                  threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz]
-    if generated:
+    if unrolled:
         arguments += [draw, *stream_words(seed, BROWNIAN), int(first_path), int(paths), bool(antithetic)]
     kernel(*arguments)
     total_zz = None

@@ -197,7 +197,7 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
         raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")
     if fast and not kernel.available():
         raise InputError("engine", "numba is not installed (pip install numba)")
-    inside = fast and kernel.draws_inside(n)
+    inside = fast and kernel.generated(n)
     # only a chunk is ever held (the paths' statistics are streamed): its measurements, and its increments
     # unless the kernel draws them itself, and for the numpy engine its states and disturbances too
     per_path = 2 * _SIZE + (0 if inside else steps) + (0 if fast else (steps + 1) * (3 * n + scenario.nv + 1))

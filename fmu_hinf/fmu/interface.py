@@ -177,7 +177,7 @@ class Interface:
 
     def units(self, scenario) -> dict[str, str]:
         """``{variable: unit}`` for the variables that have one in a scenario."""
-        return {v.name: v.unit_in(scenario) for v in self.variables if v.unit_in(scenario)}
+        return {v.name: unit for v in self.variables if (unit := v.unit_in(scenario))}
 
     def start_values(self, scenario) -> dict:
         """Every variable's start value for a scenario, as arrays of the variable's shape."""

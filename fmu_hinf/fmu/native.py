@@ -216,11 +216,11 @@ def _start_text(variable: Variable, values) -> str:
     return " ".join(str(int(value)) for value in values)
 
 
-def _header(root: ET.Element, scenario, interface: Interface, fmi: int) -> None:
+def _header(root: ET.Element, scenario, units: dict, fmi: int) -> None:
     # FMI 3.0 declares the independent variable time (in s) explicitly
-    units = set(interface.units(scenario).values()) | ({"s"} if fmi == 3 else set())
-    if units:
-        root.append(unit_definitions(units))
+    declared = set(units.values()) | ({"s"} if fmi == 3 else set())
+    if declared:
+        root.append(unit_definitions(declared))
     categories = ET.SubElement(root, "LogCategories")
     for name, description in LOG_CATEGORIES:
         ET.SubElement(categories, "Category", name=name, description=description)
@@ -238,6 +238,7 @@ def _attributes(variable: Variable) -> dict:
 def model_description(interface: Interface, scenario, slots: list[Slot], starts: dict, token: str, fmi: int,
                       description: str, sources: list[str]) -> bytes:
     """modelDescription.xml of a native FMU, FMI 2.0 (scalar variables) or FMI 3.0 (arrays)."""
+    units = interface.units(scenario)
     common = {"modelName": interface.model_identifier, "description": description,
               "generationTool": "fmu-hinf (native)",
               "generationDateAndTime": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
@@ -253,7 +254,7 @@ def model_description(interface: Interface, scenario, slots: list[Slot], starts:
         files = ET.SubElement(cosim, "SourceFiles")
         for name in sources:
             ET.SubElement(files, "File", name=name)
-        _header(root, scenario, interface, fmi)
+        _header(root, scenario, units, fmi)
         variables = ET.SubElement(root, "ModelVariables")
         positions = {}
         for slot in slots:
@@ -264,8 +265,8 @@ def model_description(interface: Interface, scenario, slots: list[Slot], starts:
                                         description=v.element_description(index), **_attributes(v))
                 positions[v.name].append(len(variables))
                 typed = ET.SubElement(element, v.type, start=_start_text(v, value))
-                if v.unit_in(scenario):
-                    typed.set("unit", v.unit_in(scenario))
+                if v.name in units:
+                    typed.set("unit", units[v.name])
         structure = ET.SubElement(root, "ModelStructure")
         outputs = ET.SubElement(structure, "Outputs")
         for slot in slots:
@@ -285,7 +286,7 @@ def model_description(interface: Interface, scenario, slots: list[Slot], starts:
                       canSerializeFMUState="true", providesDirectionalDerivative="false",
                       providesAdjointDerivatives="false", canBeInstantiatedOnlyOncePerProcess="false",
                       hasEventMode="false")
-        _header(root, scenario, interface, fmi)
+        _header(root, scenario, units, fmi)
         variables = ET.SubElement(root, "ModelVariables")
         ET.SubElement(variables, "Float64", name="time", valueReference="0", causality="independent",
                       variability="continuous", description="simulation time", unit="s")
@@ -293,8 +294,8 @@ def model_description(interface: Interface, scenario, slots: list[Slot], starts:
             v = slot.variable
             element = ET.SubElement(variables, FMI3_TYPES[v.type], name=v.name, valueReference=str(slot.vr),
                                     description=v.full_description(), **_attributes(v))
-            if v.unit_in(scenario):
-                element.set("unit", v.unit_in(scenario))
+            if v.name in units:
+                element.set("unit", units[v.name])
             element.set("start", _start_text(v, starts[v.name]))
             for size in slot.shape:
                 ET.SubElement(element, "Dimension", start=str(size))
