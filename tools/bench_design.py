@@ -14,42 +14,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 import warnings
 
 import numpy as np
 
 from fmu_hinf import design_scenario, load_scenario
 from fmu_hinf.core.estimation import estimate
-from fmu_hinf.core.systems import AugmentedSystem, Plant
+from fmu_hinf.core.systems import AugmentedSystem
 from fmu_hinf.core.threads import single_threaded
 from fmu_hinf.synthesis.certificates import certify_theorem2
 from fmu_hinf.synthesis.error_feedback import synthesize_theorem3
 from fmu_hinf.synthesis.lmi import theorem2_lmi
 from fmu_hinf.synthesis.state_feedback import min_rho_theorem2, synthesize_theorem2
 
-
-def timed(function, repeat: int = 3):
-    times, result = [], None
-    for _ in range(repeat):
-        started = time.perf_counter()
-        result = function()
-        times.append(time.perf_counter() - started)
-    return statistics.median(times), result
+from bench_common import random_plant, stable_matrix, timed
 
 
 def random_system(n: int, seed: int) -> AugmentedSystem:
     rng = np.random.default_rng(seed)
-
-    def stable(size):
-        A = rng.standard_normal((size, size)) / np.sqrt(size)
-        return A - (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(size)
-
-    nu = max(1, n // 2)
-    plant = Plant(A=stable(n), B=rng.standard_normal((n, nu)), B1=rng.standard_normal((n, 1)),
-                  A1=0.1 * rng.standard_normal((n, n)), B2=0.1 * rng.standard_normal((n, 1)), x0=np.ones(n))
-    return AugmentedSystem(plant, stable(n), rng.standard_normal((n, 1)), np.eye(n), np.eye(nu))
+    plant = random_plant(rng, n)
+    return AugmentedSystem(plant, stable_matrix(rng, n), rng.standard_normal((n, 1)), np.eye(n), np.eye(plant.nu))
 
 
 @single_threaded  # as the library's entry points run (a multithreaded BLAS is slower on these sizes)

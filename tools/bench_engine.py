@@ -35,6 +35,8 @@ from fmu_hinf.analysis.closed_loop import closed_loop, step_maps
 from fmu_hinf.analysis.noise import brownian_increments, exogenous_inputs
 from fmu_hinf.dynamics.controller import Gains
 
+from bench_common import random_plant, stable_matrix
+
 
 def rate(path_steps: float, seconds: float) -> float:
     return path_steps / seconds
@@ -123,23 +125,14 @@ def scaled_scenario(n: int):
     from fmu_hinf.core.estimation import estimate
     from fmu_hinf.core.scenario import Scenario
     from fmu_hinf.core.signals import SIGNALS, parse_signal
-    from fmu_hinf.core.systems import Plant
     rng = np.random.default_rng(n)
-
-    def stable(size):
-        A = rng.standard_normal((size, size)) / np.sqrt(size)
-        return A - (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(size)
-
-    nu = max(1, n // 2)
-    plant = Plant(A=stable(n), B=rng.standard_normal((n, nu)), B1=rng.standard_normal((n, 1)),
-                  A1=0.1 * rng.standard_normal((n, n)) / np.sqrt(n), B2=0.1 * rng.standard_normal((n, 1)),
-                  x0=rng.standard_normal(n))
-    Ar, times = stable(n), 0.05 * np.arange(2 * n + 2)
+    plant = random_plant(rng, n, diffusion=0.1 / np.sqrt(n), random_x0=True)
+    Ar, times = stable_matrix(rng, n), 0.05 * np.arange(2 * n + 2)
     samples = rng.standard_normal((n, times.size))
     abscissa = np.linalg.eigvals(estimate(times, samples).Ar_hat).real.max()
     disturbances = {name: parse_signal(name, "zero", 1) for name in SIGNALS}
     return Scenario(name=f"n{n}", title="", plant=plant, B3=rng.standard_normal((n, 1)), Ar_true=Ar, replay=True,
-                    Q=np.eye(n), R=np.eye(nu), rho=50.0, times=times, Xr=samples, T1=times[-1] + 2.0,
+                    Q=np.eye(n), R=np.eye(plant.nu), rho=50.0, times=times, Xr=samples, T1=times[-1] + 2.0,
                     Tf=times[-1] + 4.0, h=0.01, disturbances=disturbances).replace(
         theorem3="min-norm", discount=max(0.0, abscissa) + 0.5)
 
@@ -165,7 +158,7 @@ def scaling(paths: int) -> list[dict]:
         kernel.accumulate(loop, maps, dW)
         per_second = rate(paths * dW.shape[1], time.perf_counter() - started)
         flops = kernel_flops(n, scenario.plant.nu)
-        rows.append({"n": n, "nu": scenario.plant.nu, "kernel": "generated" if n <= kernel.UNROLLED_LIMIT
+        rows.append({"n": n, "nu": scenario.plant.nu, "kernel": "generated" if kernel.generated(n)
                      else "general", "path_steps_per_second": per_second, "flops_per_path_step": flops,
                      "gflops": per_second * flops / 1e9})
     return rows

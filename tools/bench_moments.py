@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import numpy as np
 
@@ -26,14 +24,7 @@ from fmu_hinf.analysis.moments import _exact_moments_by_ode, exact_moments, sche
 from fmu_hinf.app.scenario_files import builtin_scenarios
 from fmu_hinf.core.threads import single_threaded
 
-
-def timed(function, repeat: int = 5):
-    times, result = [], None
-    for _ in range(repeat):
-        started = time.perf_counter()
-        result = function()
-        times.append(time.perf_counter() - started)
-    return statistics.median(times), result
+from bench_common import timed
 
 
 @single_threaded
@@ -43,9 +34,9 @@ def measure() -> list[dict]:
         scenario = load_scenario(name)
         design = design_scenario(scenario)
         for disturbance in ("scenario", "worst-case"):
-            fast_time, fast = timed(lambda: exact_moments(scenario, design, disturbance=disturbance))
+            fast_time, fast = timed(lambda: exact_moments(scenario, design, disturbance=disturbance), 5)
             ode_time, ode = timed(lambda: _exact_moments_by_ode(scenario, design, disturbance=disturbance), 1)
-            scheme_time, _ = timed(lambda: scheme_moments(scenario, design, disturbance=disturbance))
+            scheme_time, _ = timed(lambda: scheme_moments(scenario, design, disturbance=disturbance), 5)
             difference = float(np.abs(fast.second - ode.second).max() / np.abs(ode.second).max())
             rows.append({"scenario": name, "n": scenario.n, "steps": int(scenario.grid().size - 1),
                          "disturbance": disturbance, "exact_moments_s": fast_time, "solve_ivp_s": ode_time,
