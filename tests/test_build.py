@@ -11,7 +11,7 @@ import pytest
 from fmu_hinf.core.errors import BuildError
 from fmu_hinf.fmu import build
 from fmu_hinf.fmu.bundle import PACKAGE_ROOT, closure_files, digest, import_closure
-from fmu_hinf.fmu.interface import INTERFACES, Interface, Variable
+from fmu_hinf.fmu.interface import INTERFACES, Interface, Variable, dimensions
 
 
 def bundled_modules(fmu: Path) -> set[str]:
@@ -75,8 +75,9 @@ def test_a_variable_whose_start_value_is_missing_is_a_build_error(scenarios, mon
 
 def test_every_start_value_of_the_configuration_comes_from_the_interface(scenarios):
     configs = build.slave_configs(scenarios["example2"])
+    sizes = dimensions(scenarios["example2"])
     for role, interface in INTERFACES.items():
-        assert set(configs[role]["start"]) == set(interface.names())
+        assert set(configs[role]["start"]) == {variable.name for variable in interface.variables_for(sizes)}
     assert np.array_equal(configs["plant"]["start"]["A"], scenarios["example2"].plant.A)
     assert configs["controller"]["start"]["theorem3"] == 2  # "effort" is the second value of the option
 

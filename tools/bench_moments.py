@@ -32,6 +32,8 @@ def measure() -> list[dict]:
     rows = []
     for name in builtin_scenarios():
         scenario = load_scenario(name)
+        if not scenario.single_model:
+            continue  # a reference that changes has no exact moments (example4: see tools/bench_adaptation.py)
         design = design_scenario(scenario)
         for disturbance in ("scenario", "worst-case"):
             fast_time, fast = timed(lambda: exact_moments(scenario, design, disturbance=disturbance), 5)

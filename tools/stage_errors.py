@@ -26,6 +26,8 @@ def main() -> None:
     star_rows = []
     for name in builtin_scenarios():
         scenario = load_scenario(name)
+        if not scenario.single_model:
+            continue  # a reference that changes has no exact moments (example4: see tools/bench_adaptation.py)
         mc = run_monte_carlo(scenario, args.paths)
         rms, se = mc.stage_rms_e()
         cells = [f"{value:.4g} ± {error:.1g}" for value, error in zip(rms, se)]

@@ -204,6 +204,7 @@ def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturb
     >>> [stage.P is None for stage in loop.stages], loop.deterministic
     ([True, False, False], True)
     """
+    require_single_model(scenario)
     if model not in MODELS:
         raise InputError("model", f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
     if disturbance not in DISTURBANCES:
@@ -240,6 +241,15 @@ def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturb
                       design.stage3.objective == "effort")
 
 
+def require_single_model(scenario: Scenario) -> None:
+    """Refuse a scenario whose reference changes or whose controller re-designs: no one loop per stage describes it."""
+    if not scenario.single_model:
+        field = "reference.changes" if scenario.changes else "adaptation.enabled"
+        raise InputError(field, "a reference that changes or a controller that re-designs has no single closed loop "
+                                "per stage (what the compiled kernel and the exact moments take); the numpy engine "
+                                "simulates it")
+
+
 def common_reference(scenario: Scenario) -> np.ndarray:
     """The simulated reference on the whole grid, for a scenario whose reference is the same on every path.
 
@@ -247,6 +257,7 @@ def common_reference(scenario: Scenario) -> np.ndarray:
     reference follows the true Ar. No design is needed: the controller does
     not act on the reference.
     """
+    require_single_model(scenario)
     if not scenario.deterministic:
         raise InputError("disturbances", "the reference differs per path with band-limited noise or the worst case")
     times = scenario.grid()

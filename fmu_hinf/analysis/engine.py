@@ -19,7 +19,7 @@ from ..core.signals import SIGNALS
 from ..core.threads import single_threaded
 from ..core.validation import as_count, check_memory
 from ..dynamics.controller import Gains, HybridController, stage_at
-from ..dynamics.sde import ReferenceModel, plant_step, reference_next
+from ..dynamics.sde import ReferenceSchedule, plant_step
 from .noise import Inputs, exogenous_inputs
 from .performance import QUANTITIES, integrands
 from .trajectory import Trajectory
@@ -89,7 +89,7 @@ def integrate(scenario: Scenario, controller: HybridController, times: np.ndarra
         controller.
     """
     plant, scheme = scenario.plant, scheme or scenario.scheme
-    reference = ReferenceModel(scenario.Ar_true, scenario.B3)
+    reference = ReferenceSchedule.for_scenario(scenario)
     observation = (scenario.times, scenario.Xr) if scenario.replay else None
     split = np.cumsum([scenario.disturbances[name].size for name in SIGNALS])[:-1]
     x = np.tile(plant.x0, (paths, 1))
@@ -110,14 +110,14 @@ def integrate(scenario: Scenario, controller: HybridController, times: np.ndarra
             v = np.concatenate([v1, v2, v3], axis=-1)
         observer.step(k, stage, x, xr, u, v)
         x = plant_step(plant, x, u, v1, v2, inputs.dW[:, k], h, scheme)
-        xr = reference_next(reference, xr, v3, h, times[k + 1], observation)
+        xr = reference.next(xr, v3, t, h, observation)
     observer.final(times.size - 1, x, xr)
 
 
 @single_threaded
 def simulate(scenario: Scenario, paths: int = 1, *, seed: int | None = None, scheme: str | None = None,
              first_path: int = 0, antithetic: bool = False, gains: Gains | None = None,
-             control_delay: int = 0) -> Trajectory:
+             control_delay: int = 0, switches=()) -> Trajectory:
     """Simulate ``paths`` paths of the three-stage closed loop and keep them all.
 
     The hybrid controller records its samples, estimates Âr and designs K2 and
@@ -141,6 +141,9 @@ def simulate(scenario: Scenario, paths: int = 1, *, seed: int | None = None, sch
         Skip the synthesis at tN and use these.
     control_delay : {0, 1}
         1 delays the control by one step (what a Jacobi master does).
+    switches : sequence of (time, Gains), optional
+        Gains that replace the design from each time on (an oracle, see
+        :class:`~fmu_hinf.dynamics.controller.HybridController`).
 
     Returns
     -------
@@ -165,10 +168,10 @@ def simulate(scenario: Scenario, paths: int = 1, *, seed: int | None = None, sch
                  f"{paths} kept paths of {steps} steps")
     times = scenario.grid()
     inputs = exogenous_inputs(scenario, times, paths, seed=seed, first_path=first_path, antithetic=antithetic)
-    controller = HybridController.for_scenario(scenario, gains)
+    controller = HybridController.for_scenario(scenario, gains, switches)
     recorder = Recorder(times, paths, scenario.n, scenario.plant.nu, scenario.nv)
     integrate(scenario, controller, times, inputs, recorder, paths=paths, scheme=scheme, control_delay=control_delay)
     trajectory = recorder.trajectory
     trajectory.dW[:] = inputs.dW
-    trajectory.design = controller.design
+    trajectory.design, trajectory.adaptation = controller.design, controller.adaptation
     return trajectory

@@ -13,7 +13,7 @@ from ..core.validation import as_count, check_memory
 from ..dynamics.controller import Gains, HybridController, stage_schedule
 from ..synthesis.pipeline import Design
 from . import kernel
-from .closed_loop import closed_loop, common_reference, step_maps
+from .closed_loop import closed_loop, common_reference, require_single_model, step_maps
 from .engine import Accumulator, integrate
 from .noise import exogenous_inputs
 from .performance import QUANTITIES, require_finite, rms, stage_durations, star_sides
@@ -71,6 +71,10 @@ class MonteCarlo:
     path_mean, path_covariance : (18,), (18, 18) ndarray
         Mean and sample covariance over the paths of the per-path measurements (:data:`PER_PATH`).
     design : Design
+        The tN design (of an adapting controller: the one every path starts from).
+    adaptation : dict or None
+        An adapting controller's means per path of ``alarms``, ``redesigns``, ``refused``, and
+        ``paths_with_alarm`` (a fraction); None when it does not adapt.
     """
 
     paths: int
@@ -81,6 +85,7 @@ class MonteCarlo:
     path_mean: np.ndarray
     path_covariance: np.ndarray
     design: Design
+    adaptation: dict | None = None
 
     @property
     def durations(self) -> np.ndarray:
@@ -192,7 +197,10 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
         raise InputError("paths", f"at most {MAX_PATHS:,} (a path's index is an FMI Integer, which the "
                                   f"ExogenousSource FMU's 'path' carries), got {paths:,}")
     steps, n = scenario.grid().size - 1, scenario.n
-    fast = engine == "numba" or (engine == "auto" and kernel.available() and scenario.deterministic)
+    fast = engine == "numba" or (engine == "auto" and kernel.available() and scenario.deterministic
+                                 and scenario.single_model)
+    if fast:
+        require_single_model(scenario)
     if fast and not scenario.deterministic:
         raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")
     if fast and not kernel.available():
@@ -214,6 +222,7 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     # a kernel that draws the increments itself needs no buffer for them; otherwise the kernel is done with a
     # chunk's increments when it returns, so the chunks share one buffer
     dW_buffer = np.empty((min(chunk, paths), steps)) if fast and not inside else None
+    counts = {"alarms": 0, "redesigns": 0, "refused": 0, "paths_with_alarm": 0} if scenario.adaptation.enabled else None
     for first in range(0, paths, chunk):
         block = min(chunk, paths - first)
         if not inside:
@@ -234,6 +243,11 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
             accumulator = Accumulator(times, block, n, scenario.Q, scenario.R, second_moments=second_moments)
             integrate(scenario, controller, times, inputs, accumulator, paths=block, scheme=scheme)
             design = design or controller.design
+            if counts is not None and controller.adaptation is not None:
+                adaptation = controller.adaptation
+                for name, values in (("alarms", adaptation.alarms), ("redesigns", adaptation.redesigns),
+                                     ("refused", adaptation.refusals), ("paths_with_alarm", adaptation.alarms > 0)):
+                    counts[name] += int(np.sum(values))
             block_integrals, block_tN, block_T1 = accumulator.integrals, accumulator.z_tN, accumulator.z_T1
             block_x2, block_z, block_zz = accumulator.final_x2, accumulator.sum_z, accumulator.sum_zz
         sum_z += block_z
@@ -246,4 +260,5 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     require_finite("the Monte Carlo mean of x̃", times, sum_z)
     stage = stage_schedule(times, scenario.tN, scenario.T1)
     return MonteCarlo(paths, times, stage, sum_z / paths, None if sum_zz is None else sum_zz / paths,
-                      statistics.mean, statistics.centred / (paths - 1), design)
+                      statistics.mean, statistics.centred / (paths - 1), design,
+                      None if counts is None else {name: value / paths for name, value in counts.items()})

@@ -28,7 +28,9 @@ class Trajectory:
     stage : (K,) ndarray of int
         Stage of each step.
     design : Design or None
-        The controller's design, when the executor knows it.
+        The controller's tN design, when the executor knows it.
+    adaptation : Adaptation or None
+        An adapting controller's per-path record (gains, counts, events), when the executor ran one.
     """
 
     t: np.ndarray
@@ -39,6 +41,7 @@ class Trajectory:
     dW: np.ndarray
     stage: np.ndarray
     design: object = None
+    adaptation: object = None
 
     @classmethod
     def empty(cls, times: np.ndarray, paths: int, n: int, nu: int, nv: int) -> "Trajectory":

@@ -52,7 +52,9 @@ def _montecarlo(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = scenario.replace(seed=args.seed)
-    if scenario.deterministic and kernel.available() and not kernel.ready():
+    if args.adapt:
+        scenario = scenario.replace(adapt=True)
+    if scenario.deterministic and scenario.single_model and kernel.available() and not kernel.ready():
         print("montecarlo: loading the compiled kernel (the first run after an install compiles it, which takes "
               "up to a minute; it is cached for the runs after)", file=sys.stderr, flush=True)
     with progress(args.paths, "montecarlo", "path") as advance:
@@ -102,7 +104,7 @@ def _montecarlo(args) -> int:
         "stage_rms_e_scheme": exact["scheme"]["rms"], "stage_rms_e_exact": exact["exact"]["rms"],
         "E_x_Tf_squared_mc": final[0], "E_x_Tf_squared_mc_se": final[1],
         "E_x_Tf_squared_scheme": exact["scheme"]["final"], "E_x_Tf_squared_exact": final_exact,
-        "weak_error": weak, "exact_note": exact_note,
+        "weak_error": weak, "exact_note": exact_note, "adaptation": mc.adaptation,
     }
     if args.json:
         print_json(summary)
@@ -121,6 +123,10 @@ def _montecarlo(args) -> int:
               f"{fmt(of_scheme[0]):>10}, {fmt(of_scheme[1]):<10}   {fmt(continuous[0]):>10}, {fmt(continuous[1])}")
     if exact_note:
         print(f"  exact moments: {exact_note}")
+    if mc.adaptation is not None:
+        a = mc.adaptation
+        print(f"adaptation: per path {a['alarms']:.3g} alarms, {a['redesigns']:.3g} re-designs, {a['refused']:.3g} "
+              f"refused; {a['paths_with_alarm']:.1%} of the paths raised an alarm")
     print(f"E|x(Tf)|²: {final[0]:.6g} ± {final[1]:.2g} (Monte Carlo), {fmt(exact['scheme']['final'])} ({scheme}, "
           f"exact), {fmt(final_exact)} (continuous time)")
     if weak:
@@ -149,6 +155,8 @@ def _run(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = scenario.replace(seed=args.seed)
+    if args.adapt:
+        scenario = scenario.replace(adapt=True)
     folder = results_folder(args.output or f"results/{scenario.folder_name}", scenario)  # before the work
     fmus = ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi)
     times = scenario.grid()
@@ -175,6 +183,17 @@ def _run(args) -> int:
     print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
     print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
           f" staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} (ratio {fork['ratio_rms']:.3f})")
+    if "adaptation" in data:
+        adaptation = data["adaptation"]
+        for entry in adaptation["log"]:
+            print(f"  adaptation at t = {entry['time']:g}: alarms {entry['alarm_count']}, re-designs "
+                  f"{entry['redesign_count']}, refused {entry['refused_count']} (gains in force designed at t = "
+                  f"{entry['design_time']:g})")
+        if not adaptation["log"]:
+            print("  adaptation: no alarm")
+        verdict = "the same as" if adaptation["agrees"] else "NOT the same as"
+        print(f"  the re-designs are {verdict} the numpy engine's on this path (largest |x − x_engine| = "
+              f"{adaptation['max_x_difference']:.2g})")
     for name, path in data["files"].items():
         print(f"  {name:12s} {path}")
     return 0
@@ -264,6 +283,12 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--discount", type=float, help="discount α ≥ 0 (for a non-Hurwitz Âr)")
 
 
+def _add_adapt_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--adapt", action="store_true",
+                        help="the controller watches its reference model after tN and re-designs when it changes "
+                             "(the scenario's [adaptation] options; see docs/adaptation.md)")
+
+
 def _add_variant_options(parser: argparse.ArgumentParser, *, fmi3: bool = True) -> None:
     parser.add_argument("--native", action="store_true",
                         help="native C FMUs, which run with no Python where they are loaded (default: Python-source)")
@@ -278,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"fmu-hinf {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     design = commands.add_parser("design", help="estimate Âr and design K2, K3 with their certificates")
-    design.add_argument("scenario", help="built-in name (example1, example2, example3) or a TOML file")
+    design.add_argument("scenario", help="built-in name (example1 … example5) or a TOML file")
     _add_design_options(design)
     design.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     design.set_defaults(handler=_design)
@@ -299,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="vertical axis of the |e| figure: linear, with each stage's RMS drawn over it "
                           "(default), or log")
     run.add_argument("--fmu-logging", action="store_true", help="instantiate the FMUs with loggingOn")
+    _add_adapt_option(run)
     run.add_argument("--json", action="store_true", help="print the JSON summary instead of the table")
     run.set_defaults(handler=_run)
 
@@ -360,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--scheme", choices=SCHEME.values, help="SDE scheme (default: the scenario's)")
     montecarlo.add_argument("--antithetic", action="store_true", help="antithetic Brownian pairs")
     montecarlo.add_argument("--chunk", type=int, default=2000, help="paths per chunk (bounds the memory)")
+    _add_adapt_option(montecarlo)
     montecarlo.add_argument("--json", action="store_true", help="print one JSON object")
     montecarlo.set_defaults(handler=_montecarlo)
     return parser

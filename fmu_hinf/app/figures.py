@@ -1,6 +1,7 @@
 """The figures of a co-simulation run (matplotlib, PNG), readable without the code.
 
-Every time plot shades the three stages, marks tN and T1, labels its axes
+Every time plot shades the three stages, marks tN and T1 (and the reference's changes and the
+controller's re-designs, when there are any), labels its axes
 with units (the scenario's ``[units]``; time in s) and keeps its legend
 outside the data. A component keeps one colour throughout: the stage is told
 by the shading, not by the line.
@@ -45,10 +46,27 @@ def label(symbol: str, scenario: Scenario, signal: str | None = None) -> str:
     return f"{symbol} [{unit}]" if unit else symbol
 
 
-def _one_path(trajectory):
-    """The trajectory's first path as (K+1, n) arrays, the layout the plots index."""
+MARKS = {"change": ("#b2182b", "--"), "re-design": ("#1a9850", "-."), "refused": ("#7f3b08", ":")}
+"""How the reference's changes and the adapting controller's re-designs are drawn: (colour, line style)."""
+
+
+def _one_path(trajectory, marks=()):
+    """The trajectory's first path as (K+1, n) arrays, the layout the plots index, with the events to mark."""
     return SimpleNamespace(t=trajectory.t, x=trajectory.x[0], xr=trajectory.xr[0], u=trajectory.u[0],
-                           v=trajectory.v[0], dW=trajectory.dW[0], e=trajectory.e[0], stage=trajectory.stage)
+                           v=trajectory.v[0], dW=trajectory.dW[0], e=trajectory.e[0], stage=trajectory.stage,
+                           marks=tuple(marks))
+
+
+def event_marks(result: Cosimulation, scenario: Scenario) -> list[tuple[float, str]]:
+    """``[(time, kind), …]``: the reference's changes and each re-design (or refused one) the master logged."""
+    marks = [(change.time, "change") for change in scenario.changes]
+    before = {"redesign_count": 0, "refused_count": 0}
+    for entry in result.adaptation:
+        for name, kind in (("redesign_count", "re-design"), ("refused_count", "refused")):
+            if entry[name] > before[name]:
+                marks.append((entry["time"], kind))
+            before[name] = entry[name]
+    return marks
 
 
 def _time_axis(axis, tr, scenario: Scenario, *, shade: bool = True, start: float | None = None) -> None:
@@ -67,6 +85,14 @@ def _time_axis(axis, tr, scenario: Scenario, *, shade: bool = True, start: float
         axis.axvline(time, color="0.35", linestyle=":", linewidth=1, zorder=1)
         axis.annotate(f"{name} = {time:g} s", (time, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -10),
                       textcoords="offset points", fontsize="x-small", color="0.3")
+    labelled = set()
+    for time, kind in getattr(tr, "marks", ()):
+        if time < start:
+            continue
+        colour, style = MARKS[kind]
+        axis.axvline(time, color=colour, linestyle=style, linewidth=1.2, zorder=1,
+                     label=None if kind in labelled else {"change": "reference changes"}.get(kind, kind))
+        labelled.add(kind)
     axis.set_xlim(start, tr.t[-1])
     axis.set_xlabel("t [s]")
 
@@ -97,7 +123,7 @@ def write_figures(folder, result: Cosimulation, scenario: Scenario, *, error_sca
     import matplotlib.pyplot as plt
 
     folder = Path(folder)
-    tr = _one_path(result.trajectory)
+    tr = _one_path(result.trajectory, event_marks(result, scenario))
     title = f"{scenario.name} (seed {result.seed}, {result.ordering})"
     files = {}
 

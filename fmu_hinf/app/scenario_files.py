@@ -9,7 +9,7 @@ here, relative to the scenario file. The layout is documented key by key in
 Examples
 --------
 >>> builtin_scenarios()
-['example1', 'example2', 'example3']
+['example1', 'example2', 'example3', 'example4', 'example5']
 >>> load_scenario("example1").rho
 0.9
 >>> data = scenario_to_dict(load_scenario("example1"))
@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.adaptation import AdaptationOptions
 from ..core.errors import InputError
 from ..core.estimation import estimate_logm
 from ..core.options import DesignOptions
@@ -45,15 +46,16 @@ else:  # pragma: no cover
 
 LAYOUT = {
     "": ("name", "title", "rho", "seed", "plant", "reference", "weights", "observation", "stages", "simulation",
-         "disturbances", "design", "units", "paper"),
+         "disturbances", "design", "adaptation", "units", "paper"),
     "plant": ("A", "B", "B1", "A1", "B2", "x0"),
-    "reference": ("B3", "Ar", "replay"),
+    "reference": ("B3", "Ar", "replay", "changes"),
     "weights": ("Q", "R"),
     "observation": ("times", "t0", "dt", "Xr"),
     "stages": ("tN", "T1", "Tf", "h"),
     "simulation": ("scheme",),
     "disturbances": SIGNALS,
     "design": tuple(DesignOptions.__dataclass_fields__),
+    "adaptation": tuple(AdaptationOptions.__dataclass_fields__),
     "units": UNIT_SIGNALS,
 }
 """Every table of the layout and the keys it may hold (``paper`` is free-form)."""
@@ -195,7 +197,15 @@ def scenario_from_dict(data: dict, *, source: Path | None = None) -> Scenario:
         times=times, Xr=samples, T1=stages["T1"], Tf=stages["Tf"], h=stages["h"],
         disturbances=disturbances, seed=data.get("seed", 0), scheme=simulation.get("scheme", "milstein"),
         design=options, paper=_table(data, "paper"), units=_table(data, "units"),
+        changes=_changes(reference), adaptation=AdaptationOptions(**_table(data, "adaptation")),
     )
+
+
+def _changes(reference: dict) -> tuple:
+    changes = reference.get("changes", [])
+    if not isinstance(changes, list):
+        raise InputError("reference.changes", f"must be a list of tables {{time, Ar, B3, xr}}, got {changes!r}")
+    return tuple(changes)
 
 
 def scenario_to_dict(scenario: Scenario) -> dict:
@@ -205,13 +215,16 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     return {
         "name": scenario.name, "title": scenario.title, "seed": int(scenario.seed), "rho": scenario.rho,
         "plant": {key: rows(getattr(plant, key)) for key in LAYOUT["plant"]},
-        "reference": {"B3": rows(scenario.B3), "Ar": rows(scenario.Ar_true), "replay": bool(scenario.replay)},
+        "reference": {"B3": rows(scenario.B3), "Ar": rows(scenario.Ar_true), "replay": bool(scenario.replay),
+                      **({"changes": [change.to_spec() for change in scenario.changes]} if scenario.changes else {})},
         "weights": {"Q": rows(scenario.Q), "R": rows(scenario.R)},
         "observation": {"times": rows(scenario.times), "Xr": rows(scenario.Xr)},
         "stages": {"T1": scenario.T1, "Tf": scenario.Tf, "h": scenario.h},
         "simulation": {"scheme": scenario.scheme},
         "disturbances": {name: signal_to_spec(signal) for name, signal in scenario.disturbances.items()},
         "design": dataclasses.asdict(scenario.design),
+        **({"adaptation": {key: value for key, value in dataclasses.asdict(scenario.adaptation).items()
+                           if value is not None}} if scenario.adaptation != AdaptationOptions() else {}),
         **({"units": dict(scenario.units)} if scenario.units else {}),
         **({"paper": scenario.paper} if scenario.paper else {}),
     }

@@ -179,7 +179,7 @@ def estimate_logm(times, samples) -> Estimate:
     if rank < n:
         raise InputError("observation.Xr", f"Xr Xr' has rank {rank} < n = {n}; the logm estimator needs "
                                            "samples that span R^n")
-    transition = _least_squares(head, tail)
+    transition = one_step_transition(samples)
     eigenvalues = np.linalg.eigvals(transition)
     on_negative_axis = (eigenvalues.real <= 0) & (np.abs(eigenvalues.imag) <= 1e-10 * np.maximum(1, np.abs(eigenvalues)))
     if np.any(on_negative_axis):
@@ -191,6 +191,16 @@ def estimate_logm(times, samples) -> Estimate:
     ar_hat = np.real(logarithm) / step
     residual = float(np.linalg.norm(tail - transition @ head))
     return Estimate(ar_hat, "logm", rank, condition, residual, inv_n, inv_n1, samples.shape[1])
+
+
+def one_step_transition(samples) -> np.ndarray:
+    """``Φ̂ = X₊ X₋' (X₋ X₋')⁺``: the least-squares map from each sample to the next (columns of ``samples``).
+
+    For equally spaced samples of ``dxr/dt = Ar xr`` it is ``expm(Ar Δt)``; the change detector predicts
+    each new sample with it.
+    """
+    samples = np.asarray(samples, dtype=float)
+    return _least_squares(samples[:, :-1], samples[:, 1:])
 
 
 def estimate(times, samples, method: str = "difference") -> Estimate:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .adaptation import AdaptationOptions, ReferenceChange, reference_change
 from .errors import InputError
 from .grid import communication_grid
 from .options import SCHEME, DesignOptions
@@ -66,6 +67,12 @@ class Scenario:
     units : dict
         ``{signal: unit}`` for signals of :data:`UNIT_SIGNALS` (``{"x": "m", "u": "N"}``): declared on the FMU
         variables, written beside the CSV and on the figures' axes. A signal without one has no unit.
+    changes : tuple of ReferenceChange
+        Times after tN at which the simulated reference switches to new dynamics (the controller is not
+        told), in increasing order.
+    adaptation : AdaptationOptions
+        Whether and how the controller detects a change and re-designs, as given (:attr:`adapting` has
+        every default filled in for the scenario).
     source : str
         Where the scenario came from: ``built-in NAME``, a file's absolute path, or empty (made in code). It names
         the default output folders and tells whose results a folder holds; it takes no part in equality.
@@ -91,7 +98,11 @@ class Scenario:
     design: DesignOptions = field(default_factory=DesignOptions)
     paper: dict = field(default_factory=dict)
     units: dict = field(default_factory=dict)
+    changes: tuple = ()
+    adaptation: AdaptationOptions = field(default_factory=AdaptationOptions)
     source: str = field(default="", compare=False)
+    adapting: AdaptationOptions = field(init=False, repr=False, compare=False)
+    """The adaptation options with every default filled in for this scenario (what the controller uses)."""
 
     def __post_init__(self):
         n = self.plant.n
@@ -139,6 +150,29 @@ class Scenario:
             raise InputError(f"disturbances.{feedback[0]}", "the worst-case disturbance v* = M(P)⁻¹(B̃1'P + B̃2'PÃ1)x̃ "
                                                            "is one feedback for v = [v1; v2; v3]: choose it for all three "
                                                            "signals or for none")
+        set_("changes", self._checked_changes())
+        if not isinstance(self.adaptation, AdaptationOptions):
+            raise InputError("adaptation", f"must be AdaptationOptions, got {type(self.adaptation).__name__}")
+        set_("adapting", self.adaptation.resolved(n, times.size, float(times[-1] - times[-2]), self.h))
+        if self.adaptation.enabled and self.worst_case:
+            raise InputError("adaptation.enabled", "the worst-case disturbance is a feedback of the tN design's P2 "
+                                                   "and P3; an adapting controller has other P on every path")
+
+    def _checked_changes(self) -> tuple:
+        if not isinstance(self.changes, (list, tuple)):
+            raise InputError("reference.changes", f"must be a list of tables {{time, Ar, B3, xr}}, got {self.changes!r}")
+        changes, previous = [], self.tN
+        for index, spec in enumerate(self.changes, start=1):
+            field_name = f"reference.changes[{index}]"
+            change = reference_change(field_name, spec, self.n, self.B3.shape[1])
+            if not change.time > previous:
+                raise InputError(f"{field_name}.time", f"must be later than {previous:g} (tN, then the change before "
+                                                       f"it), got {change.time:g}")
+            if not change.time < self.Tf:
+                raise InputError(f"{field_name}.time", f"must be before Tf = {self.Tf:g}, got {change.time:g}")
+            changes.append(change)
+            previous = change.time
+        return tuple(changes)
 
     # -- derived quantities ---------------------------------------------------------------
     @property
@@ -188,6 +222,21 @@ class Scenario:
         return not self.worst_case and not any(signal.is_random for signal in self.disturbances.values())
 
     @property
+    def single_model(self) -> bool:
+        """True when one closed loop describes stages 2 and 3: the reference never changes and the
+        controller never re-designs (what the compiled kernel and the exact moments assume)."""
+        return not self.changes and not self.adaptation.enabled
+
+    @property
+    def reference_segments(self) -> tuple:
+        """``((t, Ar, B3), …)``: the simulated reference's matrices from t0 and from each change on (a change
+        without B3 keeps the one before)."""
+        segments = [(self.t0, self.Ar_true, self.B3)]
+        for change in self.changes:
+            segments.append((change.time, change.Ar, segments[-1][2] if change.B3 is None else change.B3))
+        return tuple(segments)
+
+    @property
     def xr0(self) -> np.ndarray:
         return self.Xr[:, 0].copy()
 
@@ -195,12 +244,16 @@ class Scenario:
         """The communication grid (see :func:`fmu_hinf.core.grid.communication_grid`)."""
         return communication_grid(self.times, self.T1, self.Tf, self.h)
 
-    def replace(self, **changes) -> "Scenario":
-        """A copy with some fields changed, validated again (``rho``, ``T1``, ``seed``, design options …)."""
-        design_changes = {key: changes.pop(key) for key in list(changes) if key in DesignOptions.__dataclass_fields__}
+    def replace(self, **fields) -> "Scenario":
+        """A copy with some fields changed, validated again (``rho``, ``T1``, ``seed``, design options …;
+        ``adapt=True`` turns the adaptation on)."""
+        design_changes = {key: fields.pop(key) for key in list(fields) if key in DesignOptions.__dataclass_fields__}
         if design_changes:
-            changes["design"] = dataclasses.replace(self.design, **design_changes)
-        return dataclasses.replace(self, **changes)
+            fields["design"] = dataclasses.replace(self.design, **design_changes)
+        if "adapt" in fields:
+            fields["adaptation"] = dataclasses.replace(fields.get("adaptation", self.adaptation),
+                                                       enabled=fields.pop("adapt"))
+        return dataclasses.replace(self, **fields)
 
 
 def _checked_units(units) -> dict:

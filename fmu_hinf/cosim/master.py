@@ -35,6 +35,7 @@ from ..analysis.noise import exogenous_inputs
 from ..analysis.performance import rms, window_integrals
 from ..analysis.trajectory import Trajectory
 from ..core.errors import CosimulationError, InputError
+from ..core.grid import same_time
 from ..core.interrupts import check as check_interrupts
 from ..core.interrupts import deferred_interrupts
 from ..core.scenario import Scenario
@@ -46,6 +47,8 @@ from .unit import Unit
 from .wiring import element_links
 
 ORDERINGS = ("gauss-seidel", "jacobi")
+ADAPTATION_COUNTS = ("alarm_count", "redesign_count", "refused_count")
+"""The adapting controller's outputs the master watches at every point (and logs when they change)."""
 EXOGENOUS = ("master", "fmu")
 log = logging.getLogger(__name__)
 
@@ -69,6 +72,9 @@ class Cosimulation:
     """Which FMUs ran (:attr:`fmu_hinf.fmu.interface.BuiltFmus.variant`)."""
     stay: Trajectory | None = None
     """With a fork: the continuation that stays in stage 2 after T1 (the same noise as :attr:`trajectory`)."""
+    adaptation: list = field(default_factory=list)
+    """An adapting controller's alarms and re-designs as the master saw them change: one entry per change of
+    its counts (time, alarm_count, redesign_count, refused_count, design_time)."""
 
     @property
     def steps_per_second(self) -> float:
@@ -163,7 +169,10 @@ class Master:
         self._order = {(kind, late): [role for role in self.units if feedthrough[role] == late and role in table]
                        for kind, table in (("read", self._reads), ("write", self._writes)) for late in (False, True)}
         self._steps = [unit.stepper() for unit in self.units.values()]
-        self._stage = self.units["controller"].integer_reader("stage")
+        controller = self.units["controller"]
+        self._stage = controller.integer_reader("stage")
+        adaptive = CONTROLLER.variable("alarm_count").present(dimensions(self.scenario))
+        self._counts = [(name, controller.integer_reader(name)) for name in ADAPTATION_COUNTS] if adaptive else []
         n = self.scenario.n
         self._record = {"x": [position[("plant", f"x[{i}]")] for i in range(1, n + 1)],
                         "xr": [position[("reference", f"xr[{i}]")] for i in range(1, n + 1)],
@@ -203,6 +212,7 @@ class Master:
             unit.initialize(s.t0, s.Tf, values)
         self.seed = seed
         self.inputs = None
+        self.adaptation_log = []
         if self.exogenous == "master":
             inputs = exogenous_inputs(s, self.times, 1, seed=seed)
             # per step: [dW, v1, v2, v3], in the order the source's outputs sit in the output buffer
@@ -243,7 +253,8 @@ class Master:
         """Step grid points ``start … stop`` (default: all) and record each one.
 
         Each stage switch the controller reports is logged and checked against
-        the schedule (tN and ``T1``, by default the scenario's).
+        the schedule (tN and ``T1``, by default the scenario's). An adapting controller's alarms and
+        re-designs are logged and appended to :attr:`adaptation_log` (``record`` given: the log goes on).
         """
         if ordering not in ORDERINGS:
             raise InputError("ordering", f"unknown ordering {ordering!r}; choose one of {', '.join(ORDERINGS)}")
@@ -251,6 +262,9 @@ class Master:
         stop = times.size - 1 if stop is None else stop
         trajectory = record or Trajectory.empty(times, 1, s.n, s.plant.nu, s.nv)
         switches, previous_stage = [], None
+        if record is None:
+            self.adaptation_log = []
+        counts = self.adaptation_log[-1]["counts"] if self.adaptation_log else [0] * len(self._counts)
         T1 = s.T1 if T1 is None else T1
         outputs, record_at = self._outputs.values, self._record
         jacobi = ordering == "jacobi"
@@ -284,6 +298,11 @@ class Master:
                     raise CosimulationError(f"at t = {t:g} the controller reports stage {stage}, the schedule says "
                                             f"{expected}")
                 previous_stage = stage
+            if self._counts:
+                now = [read() for _, read in self._counts]
+                if now != counts:
+                    self._log_adaptation(times[k - 1] if jacobi and k > 0 else t, now, counts)
+                    counts = now
             history[k - start] = outputs
             trajectory.stage[k] = stage
             for do_step in self._steps:
@@ -298,6 +317,13 @@ class Master:
             self._read(self._order["read", False])
             trajectory.x[0, -1], trajectory.xr[0, -1] = outputs[record_at["x"]], outputs[record_at["xr"]]
         return trajectory, switches
+
+    def _log_adaptation(self, t: float, now: list, before: list) -> None:
+        design_time = float(self.units["controller"].get("design_time"))
+        entry = {"time": float(t), "counts": now, **dict(zip(ADAPTATION_COUNTS, now)), "design_time": design_time}
+        self.adaptation_log.append(entry)
+        what = [f"{name.split('_')[0]} {value}" for name, value, old in zip(ADAPTATION_COUNTS, now, before) if value != old]
+        log.info("t = %.6g: controller %s (gains in force designed at t = %.6g)", t, ", ".join(what), design_time)
 
     @deferred_interrupts()
     def save_states(self) -> dict:
@@ -368,10 +394,13 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
             forked = stay = None
         else:
             trajectory, switches = master.run(ordering=ordering, stop=k1, progress=progress)
-            states = master.save_states()
+            states, log_at_fork = master.save_states(), list(master.adaptation_log)
             _, later = master.run(ordering=ordering, start=k1, record=trajectory, progress=progress)
             switches += [entry for entry in later if entry["stage"] != switches[-1]["stage"]]
-        summary = master.controller_summary()
+        summary, adaptation = master.controller_summary(), [
+            {key: value for key, value in entry.items() if key != "counts"} for entry in master.adaptation_log]
+        if fork:
+            master.adaptation_log = log_at_fork
         if fork:
             master.restore_states(states)
             never = scenario.Tf + 10 * scenario.h
@@ -382,7 +411,32 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
         wall = time.perf_counter() - started
         messages = [message for unit in master.units.values() for message in unit.messages]
     return Cosimulation(scenario.name, master.seed, ordering, exogenous, trajectory, summary, switches, wall,
-                        times.size - 1, forked, messages, fmus.variant, stay)
+                        times.size - 1, forked, messages, fmus.variant, stay, adaptation)
+
+
+def engine_agreement(scenario: Scenario, result: Cosimulation) -> dict:
+    """The adapting controller's log of a co-simulation against the numpy engine on the same path and seed.
+
+    Returns ``{"engine": [...], "agrees": bool, "max_x_difference": float}``: the engine's log in the master's
+    form (a row per time its counts change), whether both logs have the same times and counts, and the
+    largest |x_cosim − x_engine| over the run.
+    """
+    from ..analysis.engine import simulate
+    engine = simulate(scenario, 1, seed=result.seed, control_delay=int(result.ordering == "jacobi"))
+    counts, log_rows = {name: 0 for name in ADAPTATION_COUNTS}, []
+    kinds = {"alarm": "alarm_count", "redesign": "redesign_count", "refused": "refused_count"}
+    adaptation = engine.adaptation
+    for event in [] if adaptation is None else adaptation.events:
+        counts[kinds[event.kind]] += 1
+        if log_rows and same_time(log_rows[-1]["time"], event.time):
+            log_rows[-1].update(counts)
+        else:
+            log_rows.append({"time": event.time, **counts})
+    seen = [(entry["time"], [entry[name] for name in ADAPTATION_COUNTS]) for entry in result.adaptation]
+    expected = [(entry["time"], [entry[name] for name in ADAPTATION_COUNTS]) for entry in log_rows]
+    agrees = len(seen) == len(expected) and all(same_time(a[0], b[0]) and a[1] == b[1] for a, b in zip(seen, expected))
+    return {"engine": log_rows, "agrees": agrees,
+            "max_x_difference": float(np.abs(engine.x - result.trajectory.x).max())}
 
 
 def _fork_report(scenario: Scenario, scheduled: Trajectory, stay: Trajectory, k1: int) -> dict:

@@ -11,7 +11,7 @@ from ..analysis.trajectory import Trajectory
 from ..core.scenario import Scenario
 from ..core.signals import SIGNALS
 from ..fmu.interface import element_names
-from .master import Cosimulation
+from .master import Cosimulation, engine_agreement
 
 
 def csv_columns(scenario: Scenario) -> list[str]:
@@ -62,4 +62,6 @@ def summary(result: Cosimulation, scenario: Scenario, files: dict | None = None)
         **result.controller, "fork": result.fork, "wall_time": result.wall_time, "steps": result.steps,
         "steps_per_second": result.steps_per_second, "files": files or {}, "units": csv_units(scenario),
         "warnings": [m.text for m in result.messages if m.status >= 1],
+        **({"adaptation": {"log": result.adaptation, **engine_agreement(scenario, result)}}
+           if scenario.adaptation.enabled else {}),
     }

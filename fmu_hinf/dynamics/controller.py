@@ -17,12 +17,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.adaptation import AdaptationOptions
 from ..core.errors import InputError
 from ..core.grid import same_time, time_tolerance
 from ..core.options import DesignOptions
 from ..core.scenario import Scenario
 from ..core.systems import Plant, worst_case_gain
 from ..synthesis.pipeline import Design, design_from_samples
+from .adaptation import Adaptation
 
 
 def stage_at(t: float, tN: float, T1: float) -> int:
@@ -123,6 +125,12 @@ class HybridController:
     worst_case : bool
         Also provide the worst-case disturbance ``v* = M(P)⁻¹(B̃1'P + B̃2'PÃ1)x̃``
         (P2 in stage 2, P3 in stage 3, zero in stage 1).
+    adaptation : AdaptationOptions, optional
+        Resolved options of an adapting controller (see :mod:`fmu_hinf.dynamics.adaptation`); None
+        or disabled: the tN design is kept to the end.
+    switches : sequence of (time, Gains), optional
+        Gains that replace the tN design from each time on — an oracle told when the reference changes
+        and what it becomes (the benchmark adaptation is measured against).
 
     Notes
     -----
@@ -133,18 +141,27 @@ class HybridController:
     """
 
     def __init__(self, plant: Plant, B3, Q, R, rho: float, observation_times, T1: float,
-                 options: DesignOptions | None = None, gains: Gains | None = None, worst_case: bool = False):
+                 options: DesignOptions | None = None, gains: Gains | None = None, worst_case: bool = False,
+                 adaptation: AdaptationOptions | None = None, switches=()):
         self.plant, self.B3, self.Q, self.R, self.rho = plant, np.asarray(B3, float), Q, R, float(rho)
         self.observation_times = np.asarray(observation_times, dtype=float)
         self.tN, self.T1 = float(self.observation_times[-1]), float(T1)
         self.options, self.gains, self.worst_case = options or DesignOptions(), gains, worst_case
+        self.adaptation_options = adaptation if adaptation is not None and adaptation.enabled else None
+        if self.adaptation_options is not None and (gains is not None or worst_case):
+            raise InputError("adaptation.enabled", "an adapting controller designs its own gains on every path: not "
+                                                   "with precomputed gains or the worst-case disturbance")
+        self.switches = tuple((float(time), gains) for time, gains in switches)
+        if self.switches and self.adaptation_options is not None:
+            raise InputError("switches", "an oracle's gain switches and an adapting controller exclude each other")
         self.memory = ControllerMemory()
         self.design: Design | None = None
+        self.adaptation: Adaptation | None = None
 
     @classmethod
-    def for_scenario(cls, scenario: Scenario, gains: Gains | None = None) -> "HybridController":
+    def for_scenario(cls, scenario: Scenario, gains: Gains | None = None, switches=()) -> "HybridController":
         return cls(scenario.plant, scenario.B3, scenario.Q, scenario.R, scenario.rho, scenario.times,
-                   scenario.T1, scenario.design, gains, scenario.worst_case)
+                   scenario.T1, scenario.design, gains, scenario.worst_case, scenario.adapting, switches)
 
     # -- the law ----------------------------------------------------------------------
     def control(self, t: float, x, xr) -> np.ndarray:
@@ -159,7 +176,20 @@ class HybridController:
         if stage > 1 and self.memory.K2 is None:
             self._design()
         self.memory.stage = stage
-        return stage_control(stage, self.memory.K2, self.memory.K3, x, xr, self.plant.nu)
+        if stage == 1 or self.adaptation_options is None:
+            K2, K3 = self.memory.K2, self.memory.K3
+            for time, gains in self.switches:
+                if t >= time - time_tolerance(time):
+                    K2, K3 = gains.K2, gains.K3
+            return stage_control(stage, K2, K3, x, xr, self.plant.nu)
+        batch_x = np.atleast_2d(x)
+        batch_xr = np.broadcast_to(np.atleast_2d(xr), batch_x.shape)
+        if self.adaptation is None:
+            self.adaptation = Adaptation(self, self.adaptation_options, t, batch_xr)
+        else:
+            self.adaptation.observe(t, batch_x, batch_xr, stage)
+        u = self.adaptation.control(t, stage, batch_x, batch_xr)
+        return u if x.ndim > 1 else u[0]
 
     def disturbance(self, x, xr) -> np.ndarray:
         """The worst-case disturbance v* for the current stage (zeros in stage 1)."""
@@ -173,6 +203,9 @@ class HybridController:
     # -- what happens at the sample times and at tN --------------------------------------
     def _observe(self, t: float, xr: np.ndarray) -> None:
         memory = self.memory
+        recorded = len(memory.sample_times)
+        if recorded >= self.observation_times.size and not (memory.K2 is None and same_time(t, memory.sample_times[-1])):
+            return
         if xr.ndim > 1:
             if np.ptp(xr, axis=0).max() > 0:
                 raise InputError("reference", "the paths observe different references in stage 1; the many-path "
@@ -182,7 +215,6 @@ class HybridController:
             # evaluated again at the same time (newer inputs): the newer value is the observation
             memory.samples[-1] = xr.copy()
             return
-        recorded = len(memory.sample_times)
         if recorded >= self.observation_times.size:
             return
         due = self.observation_times[recorded]
@@ -212,10 +244,4 @@ class HybridController:
         self.design = design
         memory.K2, memory.K3, memory.Ar_hat = design.K2, design.K3, design.estimate.Ar_hat
         memory.L2, memory.L3 = design.worst_case_gain(2), design.worst_case_gain(3)
-        memory.design_summary = {
-            "cert2_max_eig": design.stage2.certificate.max_eig_H,
-            "cert3_max_eig": design.stage3.certificate.max_eig_H,
-            "cert2_min_eig_M": design.stage2.certificate.min_eig_M,
-            "cert3_min_eig_M": design.stage3.certificate.min_eig_M,
-            "rho_K3": design.stage3.rho_K3,
-        }
+        memory.design_summary = design.summary()

@@ -95,6 +95,47 @@ class ReferenceModel:
         return xr @ Phi.T + v3 @ Gamma.T
 
 
+class ReferenceSchedule:
+    """The reference over time: one :class:`ReferenceModel` from t0, another from each change time on, and
+    the new states some changes start from.
+
+    Parameters
+    ----------
+    change_times : (c,) array_like
+        Increasing times of the changes (empty: one model throughout).
+    Ar, B3 : sequences of c + 1 matrices
+        The matrices from t0, then from each change.
+    resets : sequence of c vectors or None
+        The state each change starts the reference from (None: it goes on from where it is).
+    """
+
+    def __init__(self, change_times, Ar, B3, resets=None):
+        self.change_times = np.asarray(change_times, dtype=float).reshape(-1)
+        self.models = tuple(ReferenceModel(np.asarray(a, float), np.asarray(b, float)) for a, b in zip(Ar, B3))
+        self.resets = tuple(resets) if resets is not None else (None,) * self.change_times.size
+        if len(self.models) != self.change_times.size + 1 or len(self.resets) != self.change_times.size:
+            raise ValueError(f"{self.change_times.size} change times need {self.change_times.size + 1} models "
+                             "and as many resets as changes")
+
+    @classmethod
+    def for_scenario(cls, scenario) -> "ReferenceSchedule":
+        _, Ar, B3 = zip(*scenario.reference_segments)
+        return cls([change.time for change in scenario.changes], Ar, B3, [change.xr for change in scenario.changes])
+
+    def at(self, t: float) -> ReferenceModel:
+        """The model over the step that starts at t (a change at t already applies)."""
+        started = sum(1 for time in self.change_times if t >= time or same_time(t, time))
+        return self.models[started]
+
+    def next(self, xr, v3, t: float, h: float, observation=None) -> np.ndarray:
+        """xr at t + h (see :func:`reference_next`); a change with a new state in (t, t + h] sets it there."""
+        xr = reference_next(self.at(t), xr, v3, h, t + h, observation)
+        for time, state in zip(self.change_times, self.resets):
+            if state is not None and t < time and not same_time(t, time) and (time <= t + h or same_time(time, t + h)):
+                xr = np.broadcast_to(np.asarray(state, dtype=float), np.shape(xr)).copy()
+        return xr
+
+
 def replay(times: np.ndarray, samples: np.ndarray, t: float) -> np.ndarray:
     """The observed reference at time t: the sample itself at (or within tolerance of) a sample
     time, linear between samples."""

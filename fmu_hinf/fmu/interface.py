@@ -41,8 +41,14 @@ DIMENSIONS: dict[str, Callable] = {
     "nv": lambda s: s.nv,
     "n2": lambda s: 2 * s.n,
     "samples": lambda s: int(s.times.size),
+    "changes": lambda s: len(s.changes),
+    "adaptive": lambda s: int(s.adaptation.enabled),
 }
-"""The dimension names a variable's shape may use, and how a scenario fixes them."""
+"""The dimension names a variable's shape may use, and how a scenario fixes them (``changes``: the reference's
+changes; ``adaptive``: 1 for an adapting controller, else 0)."""
+
+FEATURES = {"changes": "with reference changes", "adaptive": "with adaptation"}
+"""The dimensions a variable may require to be non-zero, and what that means for the FMU's variable list."""
 
 SI_BASES = {"s": {"s": "1"}, "m": {"m": "1"}, "kg": {"kg": "1"}, "A": {"A": "1"}, "K": {"K": "1"},
             "mol": {"mol": "1"}, "cd": {"cd": "1"}, "rad": {"rad": "1"}, "N": {"kg": "1", "m": "1", "s": "-2"},
@@ -83,6 +89,9 @@ class Variable:
         :meth:`~fmu_hinf.core.scenario.Scenario.unit`).
     summary : bool
         An output that describes the design (reported by the master).
+    requires : str, optional
+        A dimension of :data:`FEATURES`: the FMU has the variable only when it is non-zero (the parameters
+        of the reference's changes, the adaptation's parameters and outputs).
     """
 
     name: str
@@ -97,8 +106,11 @@ class Variable:
     unit: str | None = None
     signal: str | None = None
     summary: bool = False
+    requires: str | None = None
 
     def __post_init__(self):
+        if self.requires is not None and self.requires not in FEATURES:
+            raise ValueError(f"{self.name}: requires unknown feature {self.requires!r}")
         if self.type not in TYPES or self.causality not in CAUSALITIES:
             raise ValueError(f"{self.name}: type {self.type!r} or causality {self.causality!r} is not one of "
                              f"{TYPES} / {CAUSALITIES}")
@@ -124,7 +136,13 @@ class Variable:
             return self.full_description()
         if len(index) == 1:
             return f"{self.full_description()} (component {index[0] + 1})"
+        if len(index) == 3:
+            return f"{self.full_description()} (change {index[0] + 1}, row {index[1] + 1}, column {index[2] + 1})"
         return f"{self.full_description()} (row {index[0] + 1}, column {index[1] + 1})"
+
+    def present(self, sizes: dict) -> bool:
+        """Whether an FMU of these dimensions has the variable."""
+        return self.requires is None or sizes[self.requires] > 0
 
     def dimensions(self, sizes: dict) -> tuple[int, ...]:
         return tuple(sizes[dimension] for dimension in self.shape)
@@ -162,6 +180,10 @@ class Interface:
                 return variable
         raise KeyError(f"{self.model_identifier} has no variable {name!r}")
 
+    def variables_for(self, sizes: dict) -> tuple:
+        """The variables an FMU of these dimensions has (see :attr:`Variable.requires`)."""
+        return tuple(v for v in self.variables if v.present(sizes))
+
     def names(self, causality: str | None = None) -> list[str]:
         return [v.name for v in self.variables if causality is None or v.causality == causality]
 
@@ -177,13 +199,13 @@ class Interface:
 
     def units(self, scenario) -> dict[str, str]:
         """``{variable: unit}`` for the variables that have one in a scenario."""
-        return {v.name: unit for v in self.variables if (unit := v.unit_in(scenario))}
+        return {v.name: unit for v in self.variables_for(dimensions(scenario)) if (unit := v.unit_in(scenario))}
 
     def start_values(self, scenario) -> dict:
-        """Every variable's start value for a scenario, as arrays of the variable's shape."""
+        """The start value of every variable the scenario's FMU has, as arrays of the variable's shape."""
         sizes = dimensions(scenario)
         values = {}
-        for variable in self.variables:
+        for variable in self.variables_for(sizes):
             dtype = {"Real": float, "Integer": int, "Boolean": bool}[variable.type]
             raw = variable.start(scenario)
             if raw is None:
@@ -274,6 +296,21 @@ REFERENCE = Interface("reference", "ReferenceTrajectory",
     Variable("Xr_obs", ("n", "samples"), "Real", "parameter", "observed reference samples, one column per "
                                                              "observation time (replay only)", lambda s: s.Xr,
              signal="xr"),
+    Variable("change_times", ("changes",), "Real", "parameter", "times of the reference's changes (increasing, "
+                                                                 "after tN)", lambda s: [c.time for c in s.changes],
+             unit="s", requires="changes"),
+    Variable("Ar_changes", ("changes", "n", "n"), "Real", "parameter", "reference matrix Ar from each change on",
+             lambda s: [c.Ar for c in s.changes], requires="changes"),
+    Variable("B3_changes", ("changes", "n", "nv3"), "Real", "parameter", "reference disturbance matrix B3 from each "
+                                                                         "change on",
+             lambda s: [B3 for _, _, B3 in s.reference_segments[1:]], requires="changes"),
+    Variable("reset_changes", ("changes",), "Boolean", "parameter", "whether the reference jumps to xr_changes at "
+                                                                    "the change", lambda s: [c.xr is not None
+                                                                                            for c in s.changes],
+             requires="changes"),
+    Variable("xr_changes", ("changes", "n"), "Real", "parameter", "the state the reference jumps to at a change "
+                                                                 "(reset_changes)",
+             lambda s: [np.zeros(s.n) if c.xr is None else c.xr for c in s.changes], signal="xr", requires="changes"),
     Variable("v3", ("nv3",), "Real", "input", "reference disturbance v3, held over the coming step", _zero,
              signal="v3"),
     Variable("xr", ("n",), "Real", "output", "reference state xr", lambda s: s.xr0, signal="xr"),
@@ -304,6 +341,43 @@ SOURCE = Interface("exogenous", "ExogenousSource", "Brownian increments and dist
 
 _FEEDTHROUGH = ("x", "xr")
 
+
+def _adaptation_parameters() -> tuple:
+    """The adaptation options (``[adaptation]``) as parameters of an adapting controller."""
+    option = lambda name: (lambda s: getattr(s.adapting, name))  # noqa: E731
+    return tuple(Variable(name, (), kind, "parameter", description, option(field), requires="adaptive", unit=unit)
+                 for name, field, kind, description, unit in (
+        ("false_alarm", "false_alarm", "Real", "probability that one test window raises an alarm while the model is "
+                                               "right", None),
+        ("detection_window", "window", "Integer", "residuals per test of the change detector", None),
+        ("calibration", "calibration", "Integer", "residuals after each design that calibrate the detector "
+                                                  "(> n + 1)", None),
+        ("relearn_samples", "samples", "Integer", "fresh samples of xr an alarm collects before re-designing", None),
+        ("min_rank", "min_rank", "Integer", "smallest rank of the fresh samples a re-design accepts", None),
+        ("sample_period", "period", "Real", "sampling period of xr after tN (a multiple of the step)", "s"),
+        ("blend", "blend", "Real", "seconds over which a re-designed gain takes over from the old one", "s"),
+        ("redesign", "redesign", "Boolean", "re-learn and re-design on an alarm (false: only count the alarms)",
+         None)))
+
+
+def _adaptation_outputs() -> tuple:
+    """What an adapting controller reports (they change when the inputs complete a sample time, as u does)."""
+    return tuple(Variable(name, (), kind, "output", description, start, depends_on=_FEEDTHROUGH, requires="adaptive",
+                          unit=unit) for name, kind, description, start, unit in (
+        ("alarm_count", "Integer", "alarms raised by the change detector so far", lambda s: 0, None),
+        ("redesign_count", "Integer", "re-designs whose certificates passed and whose gains took over", lambda s: 0,
+         None),
+        ("refused_count", "Integer", "re-designs refused (rank, infeasible rho or a failed certificate): the last "
+                                     "certified gains stay", lambda s: 0, None),
+        ("design_time", "Real", "when the gains in force were designed (tN, or the last re-design; -1 before tN)",
+         lambda s: -1.0, "s"),
+        ("window_start", "Real", "time of the first sample of the window the gains in force were learnt from (-1 "
+                                 "before tN)", lambda s: -1.0, "s"),
+        ("window_samples", "Integer", "samples in that window", lambda s: 0, None),
+        ("detector_mode", "Integer", "0 = before tN, 1 = calibrating, 2 = monitoring, 3 = re-learning", lambda s: 0,
+         None),
+        ("detector_statistic", "Real", "the last window's test statistic (alarm above the threshold)", _zero, None)))
+
 CONTROLLER = Interface("controller", "HybridHinfController",
                        "Hybrid partially data-driven H-infinity tracking controller (Theorems 1-3)", (
     *_plant_model(),
@@ -332,12 +406,14 @@ CONTROLLER = Interface("controller", "HybridHinfController",
     Variable("P2_given", ("n2", "n2"), "Real", "parameter", "precomputed P2 for v_worst (use_given_gains; zero: "
                                                             "no v_worst)", _zero),
     Variable("P3_given", ("n2", "n2"), "Real", "parameter", "precomputed P3 for v_worst (use_given_gains)", _zero),
+    *_adaptation_parameters(),
     Variable("x", ("n",), "Real", "input", "measured plant state x", lambda s: s.plant.x0, signal="x"),
     Variable("xr", ("n",), "Real", "input", "measured reference state xr", lambda s: s.xr0, signal="xr"),
     Variable("u", ("nu",), "Real", "output", "control u for the coming step", _zero, depends_on=_FEEDTHROUGH,
              signal="u"),
     Variable("v_worst", ("nv",), "Real", "output", "worst-case disturbance v* = [v1; v2; v3] for the coming step "
-                                                   "(zero in stage 1)", _zero, depends_on=_FEEDTHROUGH, signal="v"),
+                                                   "(zero in stage 1 and for an adapting controller)", _zero,
+             depends_on=_FEEDTHROUGH, signal="v"),
     # the rest change when the inputs complete a communication point (the samples at tN, the design), so they
     # depend on the inputs as u does
     Variable("stage", (), "Integer", "output", "stage: 1 = observe (u = 0), 2 = state feedback, 3 = error feedback",
@@ -360,6 +436,7 @@ CONTROLLER = Interface("controller", "HybridHinfController",
              depends_on=_FEEDTHROUGH, summary=True),
     Variable("rho_K3", (), "Real", "output", "smallest rho the stage-3 gain attains", _zero,
              depends_on=_FEEDTHROUGH, summary=True),
+    *_adaptation_outputs(),
 ))
 
 INTERFACES = {interface.role: interface for interface in (PLANT, REFERENCE, SOURCE, CONTROLLER)}

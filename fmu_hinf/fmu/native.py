@@ -89,7 +89,7 @@ def layout(interface: Interface, sizes: dict) -> list[Slot]:
     """The storage of the variables of an interface for given dimensions (typed offsets, value references)."""
     offsets = {kind: 0 for kind in C_TYPES}
     slots, vr = [], 0
-    for index, variable in enumerate(interface.variables):
+    for index, variable in enumerate(interface.variables_for(sizes)):
         shape = variable.dimensions(sizes)
         count = int(np.prod(shape)) if shape else 1
         slots.append(Slot(variable, index, offsets[variable.type], count, shape, vr, index + 1))
@@ -330,7 +330,13 @@ def source_files(role: str, fmi: int) -> list[str]:
     return ["model.c", f"fmi{fmi}.c", "instance.c", *COMMON_SOURCES[role], *generated]
 
 
-def check_size(scenario) -> None:
+def check_supported(scenario) -> None:
+    """Refuse, by field, a scenario the native FMUs do not implement."""
+    if scenario.changes:
+        raise BuildError("reference.changes: the native FMUs simulate one reference after tN; use the Python-source "
+                         "FMUs for a reference that changes")
+    if scenario.adaptation.enabled:
+        raise BuildError("adaptation.enabled: the native controller does not adapt; use the Python-source FMUs")
     if scenario.n > STATE_LIMIT:
         raise BuildError(f"plant.A: the native FMUs take n <= {STATE_LIMIT} states (the controller's augmented "
                          f"system is 2n), got n = {scenario.n}; use the Python-source FMUs")
@@ -426,7 +432,7 @@ def build_native_fmu(role: str, scenario, fmi: int, work: Path, unique: str, des
     """
     if fmi not in FMI_VERSIONS:
         raise BuildError(f"fmi: FMI version {fmi} is not one of {FMI_VERSIONS}")
-    check_size(scenario)
+    check_supported(scenario)
     interface = INTERFACES[role]
     identifier = interface.model_identifier
     token = token_of(role, fmi, unique)

@@ -68,8 +68,9 @@ class GuardedSlave(Fmi2Slave):
         self.phase = "instantiated"
         self.values: dict[str, np.ndarray] = {}
         self._fmi_index: dict[str, int] = {}
-        self._table = {variable.name: variable for variable in self.INTERFACE.variables}
-        for variable in self.INTERFACE.variables:
+        present = self.INTERFACE.variables_for(self.config["dimensions"])
+        self._table = {variable.name: variable for variable in present}
+        for variable in present:
             self._register(variable)
 
     # -- the variable table ---------------------------------------------------------------

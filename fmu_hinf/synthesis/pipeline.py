@@ -72,6 +72,12 @@ class Design:
         """``L`` with ``v* = L x̃`` for stage 2 (from P2) or stage 3 (from P3)."""
         return self.system.worst_case_gain(self.P2 if stage == 2 else self.P3, self.rho)
 
+    def summary(self) -> dict:
+        """What the controller reports of the design: its certificates' margins and the ρ its K3 attains."""
+        return {"cert2_max_eig": self.stage2.certificate.max_eig_H, "cert3_max_eig": self.stage3.certificate.max_eig_H,
+                "cert2_min_eig_M": self.stage2.certificate.min_eig_M,
+                "cert3_min_eig_M": self.stage3.certificate.min_eig_M, "rho_K3": self.stage3.rho_K3}
+
     def to_dict(self) -> dict:
         """JSON-ready summary; matrices as lists of rows."""
         rows = lambda matrix: np.asarray(matrix).tolist()  # noqa: E731
@@ -122,12 +128,16 @@ def design_from_samples(plant: Plant, B3, Q, R, rho: float, times, samples, opti
     """
     options = options or DesignOptions()
     rho = as_positive("rho", rho)
-    clock = {}
     started = time.perf_counter()
     est = estimate(times, samples, options.estimator)
-    system = AugmentedSystem(plant, est.Ar_hat, B3, Q, R, discount=options.discount)
-    clock["estimation"] = time.perf_counter() - started
+    return _designed(est, plant, B3, Q, R, rho, options, with_rho_min, {"estimation": time.perf_counter() - started})
+
+
+def _designed(est: Estimate, plant: Plant, B3, Q, R, rho: float, options: DesignOptions, with_rho_min: bool,
+              clock: dict) -> Design:
+    """Theorems 2 and 3 on the augmented system of an estimate (``clock``: the wall times so far)."""
     started = time.perf_counter()
+    system = AugmentedSystem(plant, est.Ar_hat, B3, Q, R, discount=options.discount)
     stage2 = synthesize_theorem2(system, rho, method=options.method, margin=options.margin)
     clock["theorem2"] = time.perf_counter() - started
     rho_min = None
@@ -140,6 +150,18 @@ def design_from_samples(plant: Plant, B3, Q, R, rho: float, times, samples, opti
                                  margin=options.margin)
     clock["theorem3"] = time.perf_counter() - started
     return Design(est, system, stage2, stage3, rho_min, options, clock)
+
+
+@single_threaded
+def design_for_reference(plant: Plant, Ar, B3, Q, R, rho: float, options: DesignOptions | None = None) -> Design:
+    """Design both gains for a known reference matrix Ar (no samples): what an oracle that is told Ar does.
+
+    The estimate in the result is Ar itself (``method = "given"``, full rank, zero residual).
+    """
+    Ar = np.asarray(Ar, dtype=float)
+    n = Ar.shape[0]
+    given = Estimate(Ar, "given", n, 1.0, 0.0, np.zeros((n, n)), np.zeros((n, n)), 0)
+    return _designed(given, plant, B3, Q, R, as_positive("rho", rho), options or DesignOptions(), False, {})
 
 
 def design_scenario(scenario: Scenario, *, rho: float | None = None, **option_changes) -> Design:

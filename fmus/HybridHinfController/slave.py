@@ -5,8 +5,11 @@ import numpy as np
 # imported here, not when first needed: a second instance of this FMU shares this module, and the
 # first instance's extraction folder (where it was found) may be gone by then
 import fmu_hinf.synthesis.lmi  # noqa: F401  (the LMI route; cvxpy itself is imported only when it runs)
+from fmu_hinf.core.adaptation import AdaptationOptions
+from fmu_hinf.core.errors import InputError
 from fmu_hinf.core.options import ESTIMATOR, METHOD, THEOREM3, DesignOptions
 from fmu_hinf.core.systems import Plant
+from fmu_hinf.dynamics.adaptation import Adaptation
 from fmu_hinf.dynamics.controller import ControllerMemory, Gains, HybridController
 from fmu_hinf.fmu.interface import CONTROLLER
 from fmu_hinf.fmu.slave import GuardedSlave, Rejected
@@ -39,6 +42,11 @@ class HybridHinfController(GuardedSlave):
         if variable.name == "T1" and not value > tN:  # stage 2 would be skipped without a word
             raise Rejected(f"T1 = {value:g} rejected: the switch to stage 3 must come after tN = {tN:g}, the last "
                            f"observation time")
+        if variable.requires == "adaptive":
+            try:
+                self.adaptation_options({**self.values, variable.name: value})
+            except InputError as error:
+                raise Rejected(f"{variable.name} = {value} rejected: {error}") from None
 
     def after_set(self, variable, index):
         if variable.causality == "input":
@@ -64,10 +72,30 @@ class HybridHinfController(GuardedSlave):
             gains = Gains(v["K2_given"].copy(), v["K3_given"].copy(), v["P2_given"].copy() if given_P else None,
                           v["P3_given"].copy() if given_P else None)
         memory = self.controller.memory if self.controller is not None else ControllerMemory()
+        adaptation = self.controller.adaptation if self.controller is not None else None
+        adapting = self.adaptation_options()
         self.controller = HybridController(plant, v["B3"], v["Q"], v["R"], float(v["rho"]), v["t_obs"].copy(),
                                            float(v["T1"]), options, gains,
-                                           worst_case=gains is None or gains.P2 is not None)
+                                           worst_case=adapting is None and (gains is None or gains.P2 is not None),
+                                           adaptation=adapting)
         self.controller.memory = memory
+        if adaptation is not None:
+            adaptation.controller = self.controller
+        self.controller.adaptation = adaptation
+
+    def adaptation_options(self, values=None):
+        """The adaptation options of an adapting controller's FMU (None for one that does not adapt), from its
+        parameters (or from ``values``)."""
+        v = self.values if values is None else values
+        if "false_alarm" not in v:
+            return None
+        if bool(v["use_given_gains"]):
+            raise Rejected("use_given_gains = true rejected: an adapting controller designs its own gains")
+        times = v["t_obs"]
+        options = AdaptationOptions(True, float(v["false_alarm"]), int(v["detection_window"]), int(v["calibration"]),
+                                    int(v["relearn_samples"]), int(v["min_rank"]), float(v["sample_period"]),
+                                    float(v["blend"]), bool(v["redesign"]))
+        return options.resolved(v["A"].shape[0], times.size, float(times[-1] - times[-2]), None)
 
     def exit_initialization_mode(self):
         self.controller = None  # a fresh memory: configure keeps the memory of an existing controller
@@ -92,12 +120,24 @@ class HybridHinfController(GuardedSlave):
         memory = controller.memory
         self.assign("stage", memory.stage)
         self.assign("samples_recorded", len(memory.sample_times))
-        for name in ("Ar_hat", "K2", "K3"):
-            if getattr(memory, name) is not None:
-                self.assign(name, getattr(memory, name))
+        adaptation = controller.adaptation
+        in_force = {name: getattr(memory, name) for name in ("Ar_hat", "K2", "K3")}
+        summary = memory.design_summary
+        if adaptation is not None:
+            in_force = {name: getattr(adaptation, name)[0] for name in in_force}
+            summary = adaptation.summaries[0]
+            for name, value in (("alarm_count", adaptation.alarms), ("redesign_count", adaptation.redesigns),
+                                ("refused_count", adaptation.refusals), ("design_time", adaptation.design_time),
+                                ("window_start", adaptation.window_start),
+                                ("window_samples", adaptation.window_samples), ("detector_mode", adaptation.mode),
+                                ("detector_statistic", adaptation.statistic)):
+                self.assign(name, value[0])
+        for name, value in in_force.items():
+            if value is not None:
+                self.assign(name, value)
         for name in CONTROLLER.summary_outputs:
-            if name in memory.design_summary:
-                self.assign(name, memory.design_summary[name])
+            if name in summary:
+                self.assign(name, summary[name])
         self.evaluated = key
 
     def step(self, t, h):
@@ -105,11 +145,20 @@ class HybridHinfController(GuardedSlave):
 
     def hidden_state(self):
         key = self.evaluated
+        adaptation = self.controller.adaptation
         return {"memory": self.controller.memory.to_json(), "given_at": self.given_at,
-                "evaluated": None if key is None else [key[0], key[1].hex(), key[2].hex()]}
+                "evaluated": None if key is None else [key[0], key[1].hex(), key[2].hex()],
+                "adaptation": None if adaptation is None else adaptation.to_json()}
 
     def restore_hidden(self, hidden):
-        self.controller.memory = ControllerMemory.from_json(hidden["memory"])
+        controller = self.controller
+        controller.memory = ControllerMemory.from_json(hidden["memory"])
+        controller.adaptation = None
+        if hidden["adaptation"] is not None:
+            previous = hidden["adaptation"]["previous"]
+            controller.adaptation = Adaptation(controller, controller.adaptation_options,
+                                               hidden["adaptation"]["previous_time"], np.array(previous, dtype=float))
+            controller.adaptation.restore(hidden["adaptation"])
         self.given_at = dict(hidden["given_at"])
         key = hidden["evaluated"]
         self.evaluated = None if key is None else (key[0], bytes.fromhex(key[1]), bytes.fromhex(key[2]))

@@ -1,8 +1,11 @@
-"""ReferenceTrajectory: dxr/dt = Ar xr + B3 v3, stepped exactly; optionally replays the observed samples."""
+"""ReferenceTrajectory: dxr/dt = Ar xr + B3 v3, stepped exactly; optionally replays the observed samples and
+switches to new dynamics (and states) at the scenario's change times."""
 
-from fmu_hinf.dynamics.sde import ReferenceModel, reference_next
+import numpy as np
+
+from fmu_hinf.dynamics.sde import ReferenceSchedule
 from fmu_hinf.fmu.interface import REFERENCE
-from fmu_hinf.fmu.slave import GuardedSlave
+from fmu_hinf.fmu.slave import GuardedSlave, Rejected
 
 
 class ReferenceTrajectory(GuardedSlave):
@@ -12,7 +15,16 @@ class ReferenceTrajectory(GuardedSlave):
 
     def configure(self):
         v = self.values
-        self.model = ReferenceModel(v["Ar"].copy(), v["B3"].copy())
+        times, Ar, B3, resets = [], [v["Ar"].copy()], [v["B3"].copy()], []
+        if "change_times" in v:  # the FMU of a scenario whose reference changes
+            times = v["change_times"].copy()
+            if np.any(np.diff(times) <= 0) or (times.size and times[0] <= v["t_obs"][-1]):
+                raise Rejected(f"change_times = {times.tolist()} rejected: the changes must come after tN = "
+                               f"{v['t_obs'][-1]:g}, in increasing order")
+            Ar += list(v["Ar_changes"].copy())
+            B3 += list(v["B3_changes"].copy())
+            resets = [state.copy() if reset else None for reset, state in zip(v["reset_changes"], v["xr_changes"])]
+        self.schedule = ReferenceSchedule(times, Ar, B3, resets)
         self.observation = (v["t_obs"].copy(), v["Xr_obs"].copy()) if bool(v["replay"]) else None
 
     def start(self):
@@ -20,4 +32,4 @@ class ReferenceTrajectory(GuardedSlave):
 
     def step(self, t, h):
         v = self.values
-        self.assign("xr", reference_next(self.model, v["xr"], v["v3"], h, t + h, self.observation))
+        self.assign("xr", self.schedule.next(v["xr"], v["v3"], t, h, self.observation))

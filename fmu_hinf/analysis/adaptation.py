@@ -1,0 +1,191 @@
+"""Measuring the adapting controller: tracking after a change against no adaptation and an oracle, the
+detection delay, the bumps of u, and the false-alarm rate when nothing changes.
+
+:func:`adaptation_study` runs one scenario with reference changes three ways on the same paths (the
+same Brownian and noise streams): the tN design kept to the end, the adapting controller, and an
+oracle that is told each change and switches at its time to the design for the true new Ar
+(:func:`oracle_switches`). :func:`false_alarm_study` runs the adapting controller on a scenario
+without changes and counts its alarms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..core.errors import InputError
+from ..core.scenario import Scenario
+from ..core.validation import as_count
+from ..dynamics.controller import Gains
+from ..synthesis.pipeline import design_for_reference
+from .engine import simulate
+
+METHODS = ("no adaptation", "adaptation", "oracle")
+
+
+def oracle_switches(scenario: Scenario) -> tuple:
+    """``((time, Gains), …)``: at each change, the design for the change's true Ar and B3."""
+    switches = []
+    for time, Ar, B3 in scenario.reference_segments[1:]:
+        design = design_for_reference(scenario.plant, Ar, B3, scenario.Q, scenario.R, scenario.rho, scenario.design)
+        switches.append((time, Gains(design.K2, design.K3, design.P2, design.P3)))
+    return tuple(switches)
+
+
+def _segments(scenario: Scenario) -> list[tuple[float, float]]:
+    """[start, end) of the time after each change."""
+    starts = [change.time for change in scenario.changes]
+    return list(zip(starts, starts[1:] + [scenario.Tf]))
+
+
+def _segment_e2(trajectory, segments) -> np.ndarray:
+    """(paths, segments): (1/T)∫|e|² dt over each segment, left-point rule (the zero-order hold's)."""
+    t, e = trajectory.t, trajectory.e
+    h = np.diff(t)
+    values = np.empty((trajectory.paths, len(segments)))
+    for column, (start, end) in enumerate(segments):
+        inside = (t[:-1] >= start - 1e-9) & (t[:-1] < end - 1e-9)
+        values[:, column] = (h[inside] * (e[:, :-1][:, inside] ** 2).sum(axis=-1)).sum(axis=1) / h[inside].sum()
+    return values
+
+
+def _rms(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """RMS over paths of per-path mean squares, with its delta-method standard error."""
+    mean = values.mean(axis=0)
+    rms = np.sqrt(mean)
+    return rms, values.std(axis=0, ddof=1) / np.sqrt(values.shape[0]) / (2 * rms)
+
+
+def adaptation_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250, progress=None) -> dict:
+    """The adapting controller against no adaptation and the oracle on a scenario whose reference changes.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        With ``reference.changes``; its adaptation options are used (switched on here).
+    paths : int
+    chunk : int
+        Paths simulated at once (bounds the memory).
+    progress : callable, optional
+        Called with a line of text after each chunk of each method.
+
+    Returns
+    -------
+    dict
+        ``segments`` ([start, end) after each change); per method ``rms`` and ``rms_se`` of |e| on each
+        segment; ``delay``: per change the median and 90th percentile of the time from the change to the
+        first alarm after it and the fraction of paths that raised one before the next change; ``alarms``,
+        ``redesigns``, ``refused`` per path (means); ``jump_u`` (median, largest) and ``transient_u`` (median)
+        of the re-designs, see Notes.
+
+    Notes
+    -----
+    ``jump_u`` is the largest change of u from one step to the next while a re-designed gain takes over
+    (``adaptation.blend``); ``transient_u`` is how far u then moves under the new gain alone within one
+    calibration period. A switch is bumpless in the sense of ``docs/adaptation.md`` when the first is no
+    larger than the second.
+    """
+    if not scenario.changes:
+        raise InputError("reference.changes", "the study needs a scenario whose reference changes")
+    paths, chunk = as_count("paths", paths, minimum=2), as_count("chunk", chunk)
+    adapting = scenario.replace(adapt=True)
+    still = scenario.replace(adapt=False)
+    switches = oracle_switches(scenario)
+    segments = _segments(scenario)
+    e2 = {method: [] for method in METHODS}
+    first_alarm = np.full((paths, len(segments)), np.nan)
+    counts = {"alarms": [], "redesigns": [], "refused": []}
+    jumps, transients = [], []
+    period = adapting.adapting.period * adapting.adapting.calibration
+    for first in range(0, paths, chunk):
+        block = min(chunk, paths - first)
+        runs = {"no adaptation": simulate(still, block, first_path=first),
+                "oracle": simulate(still, block, first_path=first, switches=switches),
+                "adaptation": simulate(adapting, block, first_path=first)}
+        for method, trajectory in runs.items():
+            e2[method].append(_segment_e2(trajectory, segments))
+        adaptation = runs["adaptation"].adaptation
+        counts["alarms"].append(adaptation.alarms)
+        counts["redesigns"].append(adaptation.redesigns)
+        counts["refused"].append(adaptation.refusals)
+        trajectory = runs["adaptation"]
+        for event in adaptation.events:
+            if event.kind == "alarm":
+                for column, (start, end) in enumerate(segments):
+                    row = first + event.path
+                    if start - 1e-9 <= event.time < end and np.isnan(first_alarm[row, column]):
+                        first_alarm[row, column] = event.time - start
+            elif event.kind == "redesign":
+                bump, transient = _bump_and_transient(trajectory, event.path, event.time, adapting.adapting.blend,
+                                                      period)
+                jumps.append(bump)
+                transients.append(transient)
+        if progress is not None:
+            progress(f"{first + block:,} of {paths:,} paths")
+    result = {"paths": paths, "segments": segments, "methods": {}}
+    for method in METHODS:
+        rms, se = _rms(np.concatenate(e2[method]))
+        result["methods"][method] = {"rms": rms.tolist(), "rms_se": se.tolist()}
+    delays = []
+    for column in range(len(segments)):
+        detected = first_alarm[:, column][~np.isnan(first_alarm[:, column])]
+        delays.append({"detected": float(detected.size / paths),
+                       "median": float(np.median(detected)) if detected.size else None,
+                       "p90": float(np.percentile(detected, 90)) if detected.size else None})
+    result["delay"] = delays
+    result.update({name: float(np.concatenate(values).mean()) for name, values in counts.items()})
+    result["jump_u"] = {"median": float(np.median(jumps)), "max": float(np.max(jumps))} if jumps else None
+    result["transient_u"] = {"median": float(np.median(transients))} if transients else None
+    return result
+
+
+def _bump_and_transient(trajectory, path: int, time: float, blend: float, period: float) -> tuple[float, float]:
+    """On one path around a switch at t_s: the largest change of u from one step to the next while the gain
+    moves (over [t_s − h, t_s + blend]), and the transient of the new gain alone after it,
+    max |u(t) − u(t_e)| over [t_s + blend, t_e], t_e = t_s + blend + ``period``."""
+    t, u = trajectory.t[:-1], trajectory.u[path]
+    start, settled = int(np.searchsorted(t, time - 1e-9)), int(np.searchsorted(t, time + blend - 1e-9))
+    end = min(int(np.searchsorted(t, time + blend + period - 1e-9)), t.size - 1)
+    bump = float(np.linalg.norm(np.diff(u[max(start - 1, 0):settled + 1], axis=0), axis=-1).max())
+    transient = float(np.linalg.norm(u[settled:end + 1] - u[end], axis=-1).max())
+    return bump, transient
+
+
+def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250, progress=None) -> dict:
+    """Alarms of the change detector on a scenario whose reference never changes.
+
+    The detector runs with ``redesign`` off, so every window after the calibration is tested against the
+    tN model: the fraction of windows that raise an alarm estimates the per-window false-alarm rate the
+    scenario asks for.
+
+    Returns
+    -------
+    dict
+        ``rate`` (alarms per tested window), ``asked`` (the false_alarm option), ``tests``, ``alarms``,
+        ``interval``: the 95 % interval of the measured rate around the asked one, with the standard
+        error of a ratio of per-path sums (paths are independent; the windows of one path share its
+        calibration, so they are not); ``binomial_interval``: the interval if every window were
+        independent; ``paths_with_alarm``.
+    """
+    if scenario.changes:
+        raise InputError("reference.changes", "the false-alarm study needs a reference that never changes")
+    paths, chunk = as_count("paths", paths, minimum=2), as_count("chunk", chunk)
+    monitor = scenario.replace(adaptation=dataclasses.replace(scenario.adaptation, enabled=True, redesign=False))
+    alarmed, tested = [], []
+    for first in range(0, paths, chunk):
+        block = min(chunk, paths - first)
+        adaptation = simulate(monitor, block, first_path=first).adaptation
+        alarmed.append(adaptation.alarms)
+        tested.append(adaptation.tests)
+        if progress is not None:
+            progress(f"{first + block:,} of {paths:,} paths")
+    alarmed, tested = np.concatenate(alarmed).astype(float), np.concatenate(tested).astype(float)
+    asked, rate = monitor.adapting.false_alarm, alarmed.sum() / tested.sum()
+    robust = np.sqrt(np.var(alarmed - asked * tested, ddof=1) / paths) / tested.mean()
+    binomial = np.sqrt(asked * (1 - asked) / tested.sum())
+    return {"scenario": scenario.name, "paths": paths, "asked": asked, "tests": int(tested.sum()),
+            "alarms": int(alarmed.sum()), "rate": float(rate),
+            "interval": [asked - 1.96 * robust, asked + 1.96 * robust],
+            "binomial_interval": [asked - 1.96 * binomial, asked + 1.96 * binomial],
+            "paths_with_alarm": float((alarmed > 0).mean())}
