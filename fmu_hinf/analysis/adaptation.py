@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 
+from ..core.adaptation import window_statistics
 from ..core.errors import InputError
 from ..core.scenario import Scenario
 from ..core.validation import as_count
@@ -163,10 +164,10 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
     -------
     dict
         ``rate`` (alarms per tested window), ``asked`` (the false_alarm option), ``tests``, ``alarms``,
-        ``interval``: the 95 % interval of the measured rate around the asked one, with the standard
-        error of a ratio of per-path sums (paths are independent; the windows of one path share its
-        calibration, so they are not); ``binomial_interval``: the interval if every window were
-        independent; ``paths_with_alarm``.
+        ``interval``: where the measured rate falls with probability 0.95 when the model is right
+        (:func:`null_rate_interval`: the windows of one path share its calibration, so they are not
+        independent); ``binomial_interval``: the interval if every window were independent;
+        ``paths_with_alarm``.
     """
     if scenario.changes:
         raise InputError("reference.changes", "the false-alarm study needs a reference that never changes")
@@ -181,11 +182,33 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
         if progress is not None:
             progress(f"{first + block:,} of {paths:,} paths")
     alarmed, tested = np.concatenate(alarmed).astype(float), np.concatenate(tested).astype(float)
-    asked, rate = monitor.adapting.false_alarm, alarmed.sum() / tested.sum()
-    robust = np.sqrt(np.var(alarmed - asked * tested, ddof=1) / paths) / tested.mean()
+    options = monitor.adapting
+    asked, rate = options.false_alarm, alarmed.sum() / tested.sum()
     binomial = np.sqrt(asked * (1 - asked) / tested.sum())
-    return {"scenario": scenario.name, "paths": paths, "asked": asked, "tests": int(tested.sum()),
-            "alarms": int(alarmed.sum()), "rate": float(rate),
-            "interval": [asked - 1.96 * robust, asked + 1.96 * robust],
+    return {"scenario": scenario.name, "seed": scenario.seed, "paths": paths, "asked": asked,
+            "tests": int(tested.sum()), "alarms": int(alarmed.sum()), "rate": float(rate),
+            "interval": null_rate_interval(scenario.n, options, tested.astype(int)),
             "binomial_interval": [asked - 1.96 * binomial, asked + 1.96 * binomial],
             "paths_with_alarm": float((alarmed > 0).mean())}
+
+
+def null_rate_interval(n: int, options, tests: np.ndarray, *, replications: int = 200,
+                       seed: int = 20251215) -> list[float]:
+    """The central 95 % of the pooled false-alarm rate when the model is right, for paths that test
+    ``tests[p]`` windows each against one calibration.
+
+    The detector's statistic is pivotal, so so is the pooled rate: it is simulated with standard normals
+    (``replications`` runs of all the paths), the law the measured rate must follow.
+    """
+    generator = np.random.Generator(np.random.PCG64(seed))
+    threshold = options.threshold(n)
+    M, w = options.calibration, options.window
+    most = int(tests.max())
+    rates = np.empty(replications)
+    counted = np.arange(most)[None, :] < tests[:, None]
+    for replication in range(replications):
+        draws = generator.standard_normal((tests.size, M + most * w, n))
+        windows = draws[:, M:].reshape(tests.size, most, w, n)
+        alarms = np.stack([window_statistics(draws[:, :M], windows[:, j]) > threshold for j in range(most)], axis=1)
+        rates[replication] = (alarms & counted).sum() / tests.sum()
+    return [float(value) for value in np.quantile(rates, [0.025, 0.975])]
