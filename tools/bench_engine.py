@@ -16,7 +16,9 @@ drawn by the compiled streams, and by a numpy Generator per path (the same
 numbers). Then the peak memory of a whole Monte Carlo run of 10⁵ and 10⁶ paths
 (the arrays it allocates, traced), and the kernel's scaling with the state dimension
 (n = 2, 6, 12, 24, random stable plants) in path-steps/s and in the floating-
-point operations per second the kernel's own count of its arithmetic gives.
+point operations per second the kernel's own count of its arithmetic gives, and the end-to-end
+figure with the widest vectors (fmu_hinf.core.vector_width) against LLVM's default preference,
+each in a fresh process.
 Nothing here is asserted.
 """
 
@@ -102,6 +104,40 @@ def measure(paths: int, loop_paths: int) -> dict:
     except ImportError:
         report["sdeint"] = None
     return report
+
+
+VECTOR_WIDTH_RUN = """
+import json, time
+from fmu_hinf import design_scenario, load_scenario, run_monte_carlo
+
+scenario = load_scenario("example3")
+design = design_scenario(scenario)
+run_monte_carlo(scenario, 256, design=design, engine="numba")
+
+
+def seconds():
+    started = time.perf_counter()
+    run_monte_carlo(scenario, PATHS, design=design, engine="numba", second_moments=False)
+    return time.perf_counter() - started
+
+
+print(json.dumps(PATHS * (scenario.grid().size - 1) / min(seconds() for _ in range(3))))
+"""
+
+
+def vector_widths(paths: int) -> dict:
+    """End-to-end path-steps/s (no second moments) with the widest vectors and with LLVM's default, each in a
+    fresh process: numba reads its code-generation features once, when it is imported."""
+    import os
+    import subprocess
+    import sys
+    rates = {}
+    for label, environment in (("widest", {}), ("llvm_default", {"FMU_HINF_VECTOR_WIDTH": "default"})):
+        env = {key: value for key, value in os.environ.items() if key != "NUMBA_CPU_FEATURES"}
+        done = subprocess.run([sys.executable, "-c", VECTOR_WIDTH_RUN.replace("PATHS", str(paths))], check=True,
+                              capture_output=True, text=True, env={**env, **environment})
+        rates[label] = json.loads(done.stdout.strip().splitlines()[-1])
+    return rates
 
 
 def peak_memory(paths: int) -> float:
@@ -196,6 +232,7 @@ def main() -> None:
     report = measure(args.paths, args.loop_paths)
     report["peak_memory_mib"] = {str(paths): peak_memory(paths) for paths in (10 ** 5, 10 ** 6)}
     report["scaling"] = scaling(min(args.paths, 50_000))
+    report["vector_widths"] = vector_widths(args.paths)
     if args.json:
         print(json.dumps(report, indent=2))
         return
@@ -222,6 +259,10 @@ def main() -> None:
             print(f"  {label:58s} {value:10.3g}   {value / loop:8.0f}×")
     print(f"  generated / general kernel: {report['kernel_only'] / report['kernel_only_general']:.2f}× alone, "
           f"{report['kernel_end_to_end'] / report['kernel_end_to_end_general']:.2f}× end to end")
+    widths = report["vector_widths"]
+    print(f"  vector width (end to end, no second moments, each in a fresh process): widest "
+          f"{widths['widest']:.3g}, LLVM's default {widths['llvm_default']:.3g} "
+          f"({widths['widest'] / widths['llvm_default']:.2f}×)")
     memory = report["peak_memory_mib"]
     print("Peak memory of the arrays of a whole run (traced): "
           + ", ".join(f"{int(paths):,} paths {mib:.0f} MiB" for paths, mib in memory.items()))

@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.vector_width import use_widest_vectors
+
+use_widest_vectors()  # before numba is imported: it reads its code-generation features once
 try:
     import numba
     from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r

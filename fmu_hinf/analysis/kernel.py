@@ -23,6 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.vector_width import use_widest_vectors
+
+use_widest_vectors()  # before numba is imported: it reads its code-generation features once
 try:
     import numba
 except ImportError:  # pragma: no cover - numba is an optional speed-up

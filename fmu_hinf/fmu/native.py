@@ -193,6 +193,8 @@ def options_header() -> str:
 
 def ziggurat_header() -> str:
     """NumPy's ziggurat tables (as numba ships them for its Generator support), for the ExogenousSource."""
+    from ..core.vector_width import use_widest_vectors
+    use_widest_vectors()  # the first import of numba in a process fixes its code generation
     from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r
     doubles = lambda values: ", ".join(float(value).hex() for value in values)  # noqa: E731 - exact, C99 hex floats
     return "\n".join([
