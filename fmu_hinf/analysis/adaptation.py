@@ -86,6 +86,14 @@ def adaptation_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250,
     (``adaptation.blend``); ``transient_u`` is how far u then moves under the new gain alone within one
     calibration period. A switch is bumpless in the sense of ``docs/adaptation.md`` when the first is no
     larger than the second.
+
+    Examples
+    --------
+    >>> from fmu_hinf import load_scenario
+    >>> result = adaptation_study(load_scenario("example4"), 2)
+    >>> rms = {name: values["rms"][0] for name, values in result["methods"].items()}
+    >>> bool(rms["no adaptation"] > 2 * rms["adaptation"]), round(result["delay"][0]["median"], 6)
+    (True, 0.1)
     """
     if not scenario.changes:
         raise InputError("reference.changes", "the study needs a scenario whose reference changes")
@@ -168,6 +176,17 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
         (:func:`null_rate_interval`: the windows of one path share its calibration, so they are not
         independent); ``binomial_interval``: the interval if every window were independent;
         ``paths_with_alarm``.
+
+    Examples
+    --------
+    >>> from fmu_hinf import load_scenario
+    >>> from fmu_hinf.core.signals import parse_signal
+    >>> scenario = load_scenario("example1")
+    >>> noisy = scenario.replace(disturbances={**scenario.disturbances, "v3": parse_signal(
+    ...     "v3", {"kind": "noise", "intensity": 0.05, "bandwidth": 50.0}, 1)})
+    >>> result = false_alarm_study(noisy, 50)
+    >>> result["tests"], result["asked"]
+    (950, 0.01)
     """
     if scenario.changes:
         raise InputError("reference.changes", "the false-alarm study needs a reference that never changes")
