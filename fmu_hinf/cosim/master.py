@@ -400,8 +400,7 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
         summary, adaptation = master.controller_summary(), [
             {key: value for key, value in entry.items() if key != "counts"} for entry in master.adaptation_log]
         if fork:
-            master.adaptation_log = log_at_fork
-        if fork:
+            master.adaptation_log = log_at_fork  # the stay-in-stage-2 run goes on from the fork's log
             master.restore_states(states)
             never = scenario.Tf + 10 * scenario.h
             master.units["controller"].set("T1", never)
