@@ -15,7 +15,7 @@ from fmu_hinf.app.scenario_files import LAYOUT, load_scenario, scenario_from_dic
 from fmu_hinf.core.errors import CosimulationError, InputError
 from fmu_hinf.core.scenario import Scenario
 from fmu_hinf.cosim.unit import Unit
-from fmu_hinf.fmu.interface import INTERFACES, element_names
+from fmu_hinf.fmu.interface import INTERFACES, dimensions, element_names
 
 FATAL = 4
 SCALARS = st.one_of(st.booleans(), st.integers(-10**20, 10**20), st.floats(allow_nan=True, allow_infinity=True),
@@ -83,8 +83,8 @@ def _value_of(variable):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("role", tuple(INTERFACES))
-def test_a_set_applies_exactly_its_value_or_refuses_by_name_and_changes_nothing(every_variant, role):
-    interface = INTERFACES[role]
+def test_a_set_applies_exactly_its_value_or_refuses_by_name_and_changes_nothing(every_variant, scenarios, role):
+    variables = INTERFACES[role].variables_for(dimensions(scenarios["example2"]))
     with Unit(every_variant["example2"][role], "property") as unit:
 
         @settings(max_examples=40, deadline=None)
@@ -96,7 +96,7 @@ def test_a_set_applies_exactly_its_value_or_refuses_by_name_and_changes_nothing(
                 unit.enter_initialization(0.0)
             if phase == "stepping":
                 unit.call(f"{unit.prefix}ExitInitializationMode")
-            variable = data.draw(st.sampled_from(interface.variables))
+            variable = data.draw(st.sampled_from(variables))
             before = np.atleast_1d(unit.get(variable.name)).ravel()
             element = data.draw(st.integers(0, before.size - 1))
             value = data.draw(_value_of(variable))
