@@ -11,10 +11,9 @@ from fmu_hinf.analysis.closed_loop import closed_loop
 from fmu_hinf.analysis.engine import simulate
 from fmu_hinf.analysis.montecarlo import run_monte_carlo
 from fmu_hinf.app.scenario_files import scenario_from_dict, scenario_to_dict
-from fmu_hinf.core.adaptation import AdaptationOptions, detection_threshold, window_statistics
+from fmu_hinf.core.adaptation import CALIBRATING, MONITORING, AdaptationOptions, detection_threshold, window_statistics
 from fmu_hinf.core.errors import BuildError, InputError
 from fmu_hinf.core.signals import parse_signal
-from fmu_hinf.dynamics.adaptation import CALIBRATING, MONITORING
 from fmu_hinf.dynamics.sde import ReferenceSchedule
 from fmu_hinf.fmu.interface import CONTROLLER, REFERENCE, dimensions
 

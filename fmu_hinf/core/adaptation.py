@@ -42,6 +42,10 @@ THRESHOLD_SEED = 20251215
 """The fixed seed of the threshold's simulation, so that every executor computes the same threshold."""
 
 
+CALIBRATING, MONITORING, RELEARNING = 1, 2, 3
+DETECTOR_MODES = {0: "before tN", CALIBRATING: "calibrating", MONITORING: "monitoring", RELEARNING: "re-learning"}
+"""The change detector's modes by code (the controller FMU's ``detector_mode``)."""
+
 CHANGE_KEYS = ("time", "Ar", "B3", "xr")
 """The keys of one reference change in a scenario file."""
 

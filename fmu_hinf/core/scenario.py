@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .adaptation import AdaptationOptions, ReferenceChange, reference_change
+from .adaptation import AdaptationOptions, reference_change
 from .errors import InputError
 from .grid import communication_grid
 from .options import SCHEME, DesignOptions
@@ -160,7 +160,8 @@ class Scenario:
 
     def _checked_changes(self) -> tuple:
         if not isinstance(self.changes, (list, tuple)):
-            raise InputError("reference.changes", f"must be a list of tables {{time, Ar, B3, xr}}, got {self.changes!r}")
+            raise InputError("reference.changes", f"must be a list of tables {{time, Ar, B3, xr}}, got "
+                                                  f"{self.changes!r}")
         changes, previous = [], self.tN
         for index, spec in enumerate(self.changes, start=1):
             field_name = f"reference.changes[{index}]"

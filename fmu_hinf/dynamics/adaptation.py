@@ -23,15 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from ..core.adaptation import ROUNDING_FLOOR, AdaptationOptions, window_statistics
+from ..core.adaptation import CALIBRATING, MONITORING, RELEARNING, ROUNDING_FLOOR, AdaptationOptions, window_statistics
 from ..core.errors import EstimationWarning, InputError, NumericalError
 from ..core.estimation import estimate, one_step_transition
 from ..core.grid import same_time, time_tolerance
-from ..synthesis.pipeline import design_from_samples
-
-CALIBRATING, MONITORING, RELEARNING = 1, 2, 3
-MODES = {CALIBRATING: "calibrating", MONITORING: "monitoring", RELEARNING: "re-learning"}
-"""The detector's modes by code (the controller FMU's ``detector_mode``; 0 before tN)."""
+from ..synthesis.pipeline import design_from_estimate
+from .law import batch_control
 
 
 @dataclass(frozen=True)
@@ -58,16 +55,9 @@ class Event:
         return {"path": self.path, "time": self.time, "kind": self.kind, "detail": self.detail}
 
 
-def batch_control(stage: int, K2: np.ndarray, K3: np.ndarray, x: np.ndarray, xr: np.ndarray) -> np.ndarray:
-    """The stage's law with one pair of gains per path: K2 (P, nu, 2n), K3 (P, nu, n), x and xr (P, n)."""
-    if stage == 2:
-        return np.einsum("pij,pj->pi", K2, np.concatenate([x, xr], axis=-1))
-    return np.einsum("pij,pj->pi", K3, x - xr)
-
-
 _ARRAYS = ("K2", "K3", "K2_from", "K3_from", "blend_start", "Ar_hat", "Phi", "mode", "residuals", "calibrated",
-           "window", "in_window", "fresh", "fresh_times", "in_fresh", "previous", "alarms", "redesigns", "refusals", "tests", "design_time",
-           "window_start", "window_samples", "statistic")
+           "window", "in_window", "fresh", "fresh_times", "in_fresh", "previous", "alarms", "redesigns", "refusals",
+           "tests", "design_time", "window_start", "window_samples", "statistic")
 
 
 class Adaptation:
@@ -114,10 +104,6 @@ class Adaptation:
         self.statistic = np.zeros(paths)
         self.summaries = [dict(memory.design_summary) for _ in range(paths)]  # of the design in force, per path
         self.events: list[Event] = []
-
-    @property
-    def paths(self) -> int:
-        return self.mode.size
 
     # -- the law -----------------------------------------------------------------------------
     def control(self, t: float, stage: int, x: np.ndarray, xr: np.ndarray) -> np.ndarray:
@@ -188,14 +174,16 @@ class Adaptation:
         times, samples = self.fresh_times[path].copy(), self.fresh[path].T.copy()
         reason, design = None, None
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", EstimationWarning)  # the rank is checked, and reported, below
-                rank = estimate(times, samples, controller.options.estimator).rank
-            if rank < options.min_rank:
-                reason = f"the fresh window has rank {rank} < min_rank = {options.min_rank}"
+            with warnings.catch_warnings(record=True) as said:
+                warnings.simplefilter("always", EstimationWarning)
+                fresh = estimate(times, samples, controller.options.estimator)
+            if fresh.rank < options.min_rank:
+                reason = f"the fresh window has rank {fresh.rank} < min_rank = {options.min_rank}"
             else:
-                design = design_from_samples(controller.plant, controller.B3, controller.Q, controller.R,
-                                             controller.rho, times, samples, controller.options, with_rho_min=False)
+                for warning in said:  # a window of less than full rank that min_rank accepts still says so
+                    warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
+                design = design_from_estimate(fresh, controller.plant, controller.B3, controller.Q, controller.R,
+                                              controller.rho, controller.options)
                 failed = [name for name, stage_design in (("Theorem 2", design.stage2), ("Theorem 3", design.stage3))
                           if not stage_design.certificate.passed]
                 if failed:

@@ -25,6 +25,7 @@ from ..core.scenario import Scenario
 from ..core.systems import Plant, worst_case_gain
 from ..synthesis.pipeline import Design, design_from_samples
 from .adaptation import Adaptation
+from .law import stage_input
 
 
 def stage_at(t: float, tN: float, T1: float) -> int:
@@ -54,9 +55,7 @@ def stage_control(stage: int, K2, K3, x, xr, nu: int) -> np.ndarray:
     """
     if stage == 1:
         return np.zeros(np.shape(x)[:-1] + (nu,))
-    if stage == 2:
-        return np.concatenate([x, np.broadcast_to(xr, np.shape(x))], axis=-1) @ K2.T
-    return (x - xr) @ K3.T
+    return stage_input(stage, x, xr) @ (K2 if stage == 2 else K3).T
 
 
 def stage_gain(stage: int, K2, K3, n: int, nu: int) -> np.ndarray:
@@ -105,6 +104,17 @@ class ControllerMemory:
         return cls(list(data["sample_times"]), [np.array(s, dtype=float) for s in data["samples"]],
                    int(data["stage"]), array(data["K2"]), array(data["K3"]), array(data["L2"]), array(data["L3"]),
                    array(data["Ar_hat"]), dict(data["design_summary"]))
+
+
+def _one_reference(xr: np.ndarray) -> np.ndarray:
+    """The one reference every path of a batch observes in stage 1 (a copy), or an error if they differ:
+    the many-path driver designs once for all paths. After tN the paths' references may differ."""
+    if xr.ndim > 1:
+        if np.ptp(xr, axis=0).max() > 0:
+            raise InputError("reference", "the paths observe different references in stage 1; the many-path "
+                                          "driver designs once for all paths (use replay or a deterministic v3)")
+        xr = xr[0]
+    return xr.copy()
 
 
 class HybridController:
@@ -203,18 +213,11 @@ class HybridController:
     # -- what happens at the sample times and at tN --------------------------------------
     def _observe(self, t: float, xr: np.ndarray) -> None:
         memory = self.memory
-        recorded = len(memory.sample_times)
-        if recorded >= self.observation_times.size and not (memory.K2 is None and same_time(t, memory.sample_times[-1])):
-            return
-        if xr.ndim > 1:
-            if np.ptp(xr, axis=0).max() > 0:
-                raise InputError("reference", "the paths observe different references in stage 1; the many-path "
-                                              "driver designs once for all paths (use replay or a deterministic v3)")
-            xr = xr[0]
         if memory.sample_times and same_time(t, memory.sample_times[-1]) and memory.K2 is None:
             # evaluated again at the same time (newer inputs): the newer value is the observation
-            memory.samples[-1] = xr.copy()
+            memory.samples[-1] = _one_reference(xr)
             return
+        recorded = len(memory.sample_times)
         if recorded >= self.observation_times.size:
             return
         due = self.observation_times[recorded]
@@ -222,7 +225,7 @@ class HybridController:
             # a master that accumulates t += h arrives at 0.20000000000000004: that is the sample time,
             # and recording it as such keeps the estimate (and the flat stage-3 design) identical
             memory.sample_times.append(float(due) if same_time(t, due) else float(t))
-            memory.samples.append(xr.copy())
+            memory.samples.append(_one_reference(xr))
 
     def _design(self) -> None:
         memory = self.memory

@@ -27,6 +27,7 @@ from xml.etree import ElementTree
 
 import numpy as np
 
+from ..core.adaptation import DETECTOR_MODES
 from ..core.options import CHOICES, ESTIMATOR, METHOD, SCHEME, THEOREM3
 
 CONFIG_FILE = "fmu_hinf_config.json"
@@ -374,8 +375,8 @@ def _adaptation_outputs() -> tuple:
         ("window_start", "Real", "time of the first sample of the window the gains in force were learnt from (-1 "
                                  "before tN)", lambda s: -1.0, "s"),
         ("window_samples", "Integer", "samples in that window", lambda s: 0, None),
-        ("detector_mode", "Integer", "0 = before tN, 1 = calibrating, 2 = monitoring, 3 = re-learning", lambda s: 0,
-         None),
+        ("detector_mode", "Integer", "change detector: " + ", ".join(f"{code} = {mode}" for code, mode in
+                                                                   DETECTOR_MODES.items()), lambda s: 0, None),
         ("detector_statistic", "Real", "the last window's test statistic (alarm above the threshold)", _zero, None)))
 
 CONTROLLER = Interface("controller", "HybridHinfController",

@@ -153,6 +153,13 @@ def _designed(est: Estimate, plant: Plant, B3, Q, R, rho: float, options: Design
 
 
 @single_threaded
+def design_from_estimate(est: Estimate, plant: Plant, B3, Q, R, rho: float,
+                         options: DesignOptions | None = None) -> Design:
+    """Design both gains on the augmented system of an estimate already made (an adapting controller checks
+    the estimate's rank before it designs)."""
+    return _designed(est, plant, B3, Q, R, as_positive("rho", rho), options or DesignOptions(), False, {})
+
+
 def design_for_reference(plant: Plant, Ar, B3, Q, R, rho: float, options: DesignOptions | None = None) -> Design:
     """Design both gains for a known reference matrix Ar (no samples): what an oracle that is told Ar does.
 
@@ -161,7 +168,7 @@ def design_for_reference(plant: Plant, Ar, B3, Q, R, rho: float, options: Design
     Ar = np.asarray(Ar, dtype=float)
     n = Ar.shape[0]
     given = Estimate(Ar, "given", n, 1.0, 0.0, np.zeros((n, n)), np.zeros((n, n)), 0)
-    return _designed(given, plant, B3, Q, R, as_positive("rho", rho), options or DesignOptions(), False, {})
+    return design_from_estimate(given, plant, B3, Q, R, rho, options)
 
 
 def design_scenario(scenario: Scenario, *, rho: float | None = None, **option_changes) -> Design:
