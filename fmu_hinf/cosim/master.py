@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..analysis.engine import simulate
 from ..analysis.noise import exogenous_inputs
 from ..analysis.performance import rms, window_integrals
 from ..analysis.trajectory import Trajectory
@@ -322,7 +323,8 @@ class Master:
         design_time = float(self.units["controller"].get("design_time"))
         entry = {"time": float(t), "counts": now, **dict(zip(ADAPTATION_COUNTS, now)), "design_time": design_time}
         self.adaptation_log.append(entry)
-        what = [f"{name.split('_')[0]} {value}" for name, value, old in zip(ADAPTATION_COUNTS, now, before) if value != old]
+        what = [f"{name.split('_')[0]} {value}" for name, value, old in zip(ADAPTATION_COUNTS, now, before)
+                if value != old]
         log.info("t = %.6g: controller %s (gains in force designed at t = %.6g)", t, ", ".join(what), design_time)
 
     @deferred_interrupts()
@@ -420,7 +422,6 @@ def engine_agreement(scenario: Scenario, result: Cosimulation) -> dict:
     form (a row per time its counts change), whether both logs have the same times and counts, and the
     largest |x_cosim − x_engine| over the run.
     """
-    from ..analysis.engine import simulate
     engine = simulate(scenario, 1, seed=result.seed, control_delay=int(result.ordering == "jacobi"))
     counts, log_rows = {name: 0 for name in ADAPTATION_COUNTS}, []
     kinds = {"alarm": "alarm_count", "redesign": "redesign_count", "refused": "refused_count"}
