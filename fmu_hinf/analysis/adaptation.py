@@ -16,6 +16,7 @@ import numpy as np
 
 from ..core.adaptation import window_statistics
 from ..core.errors import InputError
+from ..core.grid import time_tolerance
 from ..core.scenario import Scenario
 from ..core.validation import as_count
 from ..dynamics.controller import Gains
@@ -46,7 +47,7 @@ def _segment_e2(trajectory, segments) -> np.ndarray:
     h = np.diff(t)
     values = np.empty((trajectory.paths, len(segments)))
     for column, (start, end) in enumerate(segments):
-        inside = (t[:-1] >= start - 1e-9) & (t[:-1] < end - 1e-9)
+        inside = (t[:-1] >= start - time_tolerance(start)) & (t[:-1] < end - time_tolerance(end))
         values[:, column] = (h[inside] * (e[:, :-1][:, inside] ** 2).sum(axis=-1)).sum(axis=1) / h[inside].sum()
     return values
 
@@ -123,7 +124,7 @@ def adaptation_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250,
             if event.kind == "alarm":
                 for column, (start, end) in enumerate(segments):
                     row = first + event.path
-                    if start - 1e-9 <= event.time < end and np.isnan(first_alarm[row, column]):
+                    if start - time_tolerance(start) <= event.time < end and np.isnan(first_alarm[row, column]):
                         first_alarm[row, column] = event.time - start
             elif event.kind == "redesign":
                 bump, transient = _bump_and_transient(trajectory, event.path, event.time, adapting.adapting.blend,
@@ -154,8 +155,9 @@ def _bump_and_transient(trajectory, path: int, time: float, blend: float, period
     moves (over [t_s − h, t_s + blend]), and the transient of the new gain alone after it,
     max |u(t) − u(t_e)| over [t_s + blend, t_e], t_e = t_s + blend + ``period``."""
     t, u = trajectory.t[:-1], trajectory.u[path]
-    start, settled = int(np.searchsorted(t, time - 1e-9)), int(np.searchsorted(t, time + blend - 1e-9))
-    end = min(int(np.searchsorted(t, time + blend + period - 1e-9)), t.size - 1)
+    first = lambda moment: int(np.searchsorted(t, moment - time_tolerance(moment)))  # noqa: E731 (grid point at it)
+    start, settled = first(time), first(time + blend)
+    end = min(first(time + blend + period), t.size - 1)
     bump = float(np.linalg.norm(np.diff(u[max(start - 1, 0):settled + 1], axis=0), axis=-1).max())
     transient = float(np.linalg.norm(u[settled:end + 1] - u[end], axis=-1).max())
     return bump, transient
