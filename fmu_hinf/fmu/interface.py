@@ -343,22 +343,28 @@ SOURCE = Interface("exogenous", "ExogenousSource", "Brownian increments and dist
 _FEEDTHROUGH = ("x", "xr")
 
 
+_ADAPTATION_PARAMETERS = (
+    ("false_alarm", "false_alarm", "Real", "probability that one test window raises an alarm while the model is "
+                                           "right", None),
+    ("detection_window", "window", "Integer", "residuals per test of the change detector", None),
+    ("calibration", "calibration", "Integer", "residuals after each design that calibrate the detector (> n + 1)",
+     None),
+    ("relearn_samples", "samples", "Integer", "fresh samples of xr an alarm collects before re-designing", None),
+    ("min_rank", "min_rank", "Integer", "smallest rank of the fresh samples a re-design accepts", None),
+    ("sample_period", "period", "Real", "sampling period of xr after tN (a multiple of the step)", "s"),
+    ("blend", "blend", "Real", "seconds over which a re-designed gain takes over from the old one", "s"),
+    ("redesign", "redesign", "Boolean", "re-learn and re-design on an alarm (false: only count the alarms)", None))
+
+ADAPTATION_FIELDS = {name: field for name, field, *_ in _ADAPTATION_PARAMETERS}
+"""An adapting controller's parameter → the :class:`~fmu_hinf.core.adaptation.AdaptationOptions` field it
+carries."""
+
+
 def _adaptation_parameters() -> tuple:
     """The adaptation options (``[adaptation]``) as parameters of an adapting controller."""
     option = lambda name: (lambda s: getattr(s.adapting, name))  # noqa: E731
     return tuple(Variable(name, (), kind, "parameter", description, option(field), requires="adaptive", unit=unit)
-                 for name, field, kind, description, unit in (
-        ("false_alarm", "false_alarm", "Real", "probability that one test window raises an alarm while the model is "
-                                               "right", None),
-        ("detection_window", "window", "Integer", "residuals per test of the change detector", None),
-        ("calibration", "calibration", "Integer", "residuals after each design that calibrate the detector "
-                                                  "(> n + 1)", None),
-        ("relearn_samples", "samples", "Integer", "fresh samples of xr an alarm collects before re-designing", None),
-        ("min_rank", "min_rank", "Integer", "smallest rank of the fresh samples a re-design accepts", None),
-        ("sample_period", "period", "Real", "sampling period of xr after tN (a multiple of the step)", "s"),
-        ("blend", "blend", "Real", "seconds over which a re-designed gain takes over from the old one", "s"),
-        ("redesign", "redesign", "Boolean", "re-learn and re-design on an alarm (false: only count the alarms)",
-         None)))
+                 for name, field, kind, description, unit in _ADAPTATION_PARAMETERS)
 
 
 def _adaptation_outputs() -> tuple:

@@ -11,7 +11,7 @@ from fmu_hinf.core.options import ESTIMATOR, METHOD, THEOREM3, DesignOptions
 from fmu_hinf.core.systems import Plant
 from fmu_hinf.dynamics.adaptation import Adaptation
 from fmu_hinf.dynamics.controller import ControllerMemory, Gains, HybridController
-from fmu_hinf.fmu.interface import CONTROLLER
+from fmu_hinf.fmu.interface import ADAPTATION_FIELDS, CONTROLLER
 from fmu_hinf.fmu.slave import GuardedSlave, Rejected
 
 
@@ -92,9 +92,8 @@ class HybridHinfController(GuardedSlave):
         if bool(v["use_given_gains"]):
             raise Rejected("use_given_gains = true rejected: an adapting controller designs its own gains")
         times = v["t_obs"]
-        options = AdaptationOptions(True, float(v["false_alarm"]), int(v["detection_window"]), int(v["calibration"]),
-                                    int(v["relearn_samples"]), int(v["min_rank"]), float(v["sample_period"]),
-                                    float(v["blend"]), bool(v["redesign"]))
+        options = AdaptationOptions(enabled=True, **{field: np.asarray(v[name]).item()
+                                                     for name, field in ADAPTATION_FIELDS.items()})
         return options.resolved(v["A"].shape[0], times.size, float(times[-1] - times[-2]), None)
 
     def exit_initialization_mode(self):
