@@ -113,13 +113,43 @@ def test_the_generated_kernel_equals_the_general_one_and_a_path_is_the_same_what
     maps = step_maps(loop)
     dW = exogenous_inputs(scenario, scenario.grid(), 300).dW
     unrolled, general = (kernel.accumulate(loop, maps, dW, unrolled=flag) for flag in (True, False))
-    for fast, reference in zip(unrolled, general):
+    dense = kernel.accumulate(loop, maps, dW, structural_zeros=False)
+    for fast, every_product, reference in zip(unrolled, dense, general):
         assert np.all(np.abs(fast - reference) <= 1e-12 * np.abs(reference).max())
+        assert np.all(np.abs(every_product - reference) <= 1e-12 * np.abs(reference).max())
     # paths 0 … 299 in one call, and as 37 + 263 (blocks, threads and vector lanes all fall elsewhere)
     first, rest = kernel.accumulate(loop, maps, dW[:37]), kernel.accumulate(loop, maps, dW[37:])
     np.testing.assert_array_equal(np.concatenate([first[0], rest[0]], axis=1), unrolled[0])
     for part in (1, 2, 3):  # x̃(tN), x̃(T1), |x(Tf)|²
         np.testing.assert_array_equal(np.concatenate([first[part], rest[part]]), unrolled[part])
+
+
+def test_the_kernel_leaves_out_exactly_the_coefficients_that_are_zero_at_every_step_and_stage():
+    from fmu_hinf.analysis.kernel import Structure, _unrolled_source
+    M = np.zeros((2, 2, 2))
+    M[1, 0, 1] = 0.5  # nonzero at one step only: kept
+    gains = np.zeros((3, 1, 2))
+    gains[2, 0, 0] = -1.0  # nonzero in stage 3 only: kept
+    structure = Structure.of(M, np.zeros((2, 2, 2)), np.zeros((2, 2, 2)), np.ones((5, 2)), np.zeros((5, 2)),
+                             np.zeros((5, 2)), gains, np.zeros((5, 1)), np.eye(2), np.eye(1))
+    assert structure.M0 == ((False, True), (False, False)) and structure.Kx == ((True, False),)
+    assert structure.Q == ((True, False), (False, True)) and structure.b1 == (False, False)
+    source = _unrolled_source(2, 1, structure)
+    step = [line.strip() for line in source.splitlines() if line.strip().startswith("x[") and ", p]" in line]
+    # no noise terms at all (M1, M2, b1, b2 zero); x0 keeps its bias and the one entry of M0
+    assert step == ["x[0, p] = (f0 + a0_1 * y1)", "x[1, p] = (f1)"]
+    assert "eqe = e0 * (Q0_0 * e0) + e1 * (Q1_1 * e1)" in source and "u0 = k0_0 * y0" in source
+
+
+def test_example3s_kernel_leaves_out_the_rows_the_noise_does_not_reach(scenarios, designs):
+    from fmu_hinf.analysis import kernel
+    from fmu_hinf.analysis.closed_loop import closed_loop, step_maps
+    loop = closed_loop(scenarios["example3"], designs["example3"])
+    structure = kernel.structure(loop, step_maps(loop))
+    # positions integrate velocities: rows 0–2 of M0 have two entries, the noise reaches rows 3–5 only
+    assert [sum(row) for row in structure.M0] == [2, 2, 2, 6, 6, 6]
+    assert [sum(row) for row in structure.M1] == [0, 0, 0, 6, 6, 6] == [sum(row) for row in structure.M2]
+    assert structure.b1 == (False,) * 3 + (True,) * 3 and structure.flops() < 0.7 * kernel.Structure.dense(6, 3).flops()
 
 
 @pytest.mark.parametrize("antithetic", [False, True])

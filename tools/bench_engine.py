@@ -6,7 +6,8 @@ Compares, on the same closed loop and the same Brownian increments:
   * the vectorised driver with the compiled (numba) kernel — end to end, and
     the kernel alone (increments already drawn) — the kernel generated for the
     loop's dimensions against the general one it replaced (the baseline, run
-    here too), with their ratio;
+    here too), with their ratio, and against itself computing every product
+    (the structural zeros of the coefficients not left out);
   * the vectorised numpy driver (the reference implementation);
   * a straightforward per-path Python loop over the same step functions;
   * sdeint (itoEuler, handed our increments), if it is installed;
@@ -81,13 +82,17 @@ def measure(paths: int, loop_paths: int) -> dict:
     report["increments_numpy_generators"] = rate(numpy_paths * steps, time.perf_counter() - started)
     loop = closed_loop(scenario, design)
     maps = step_maps(loop)
-    for unrolled in (False, True):
+    for label, options in (("_general", {"unrolled": False}), ("_every_product", {"structural_zeros": False}),
+                           ("", {})):
         for second_moments in (True, False):
+            kernel.accumulate(loop, maps, inputs.dW[:256], **options)  # compiled outside the timing
             started = time.perf_counter()
-            kernel.accumulate(loop, maps, inputs.dW, second_moments=second_moments, unrolled=unrolled)
-            key = "kernel_only" + ("" if unrolled else "_general") + ("" if second_moments else
-                                                                      "_without_second_moments")
+            kernel.accumulate(loop, maps, inputs.dW, second_moments=second_moments, **options)
+            key = "kernel_only" + label + ("" if second_moments else "_without_second_moments")
             report[key] = rate(paths * steps, time.perf_counter() - started)
+    structure = kernel.structure(loop, maps)
+    report["flops_per_path_step"] = {"generated": structure.flops(),
+                                     "every_product": kernel.Structure.dense(loop.n, scenario.plant.nu).flops()}
 
     started = time.perf_counter()
     run_monte_carlo(scenario, numpy_paths, design=design, engine="numpy", chunk=numpy_paths)
@@ -173,14 +178,6 @@ def scaled_scenario(n: int):
         theorem3="min-norm", discount=max(0.0, abscissa) + 0.5)
 
 
-def kernel_flops(n: int, nu: int) -> int:
-    """Floating-point operations of one path-step as the kernel writes them (an FMA counts two)."""
-    update = 3 * 2 * n * n + 6 * n           # x⁺ = (M0 x + b0) + (M1 x + b1) ΔW + (M2 x + b2)(ΔW² − h)
-    integrands = 3 * n + 2 * n * n + 2 * nu * n + 2 * nu * nu + 12   # e, |e|², e'Qe, u, u'Ru, sqrt, five sums
-    moments = n + n * (n + 1)                # Σ x and Σ x x' (upper triangle)
-    return update + integrands + moments
-
-
 def scaling(paths: int) -> list[dict]:
     rows = []
     for n in (2, 6, 12, 24):
@@ -193,7 +190,7 @@ def scaling(paths: int) -> list[dict]:
         started = time.perf_counter()
         kernel.accumulate(loop, maps, dW)
         per_second = rate(paths * dW.shape[1], time.perf_counter() - started)
-        flops = kernel_flops(n, scenario.plant.nu)
+        flops = kernel.structure(loop, maps).flops()
         rows.append({"n": n, "nu": scenario.plant.nu, "kernel": "generated" if kernel.generated(n)
                      else "general", "path_steps_per_second": per_second, "flops_per_path_step": flops,
                      "gflops": per_second * flops / 1e9})
@@ -242,8 +239,10 @@ def main() -> None:
             ("  the same, no per-step second moments (as montecarlo runs)", "kernel_end_to_end_without_second_moments"),
             ("  baseline: the general kernel, end to end", "kernel_end_to_end_general"),
             ("compiled kernel alone", "kernel_only"),
+            ("  the same, every product computed (no structural zeros left out)", "kernel_only_every_product"),
             ("  baseline: the general kernel alone", "kernel_only_general"),
             ("compiled kernel alone, no per-step second moments", "kernel_only_without_second_moments"),
+            ("  the same, every product computed", "kernel_only_every_product_without_second_moments"),
             ("  baseline: the general kernel alone, no second moments", "kernel_only_general_without_second_moments"),
             ("numpy vectorised driver (reference)", "numpy_vectorised"),
             ("per-path Python loop, same step functions", "per_path_loop"),
@@ -254,11 +253,14 @@ def main() -> None:
     for label, key in rows:
         value = report[key]
         if value is None:
-            print(f"  {label:58s} not installed")
+            print(f"  {label:66s} not installed")
         else:
-            print(f"  {label:58s} {value:10.3g}   {value / loop:8.0f}×")
+            print(f"  {label:66s} {value:10.3g}   {value / loop:8.0f}×")
     print(f"  generated / general kernel: {report['kernel_only'] / report['kernel_only_general']:.2f}× alone, "
-          f"{report['kernel_end_to_end'] / report['kernel_end_to_end_general']:.2f}× end to end")
+          f"{report['kernel_end_to_end'] / report['kernel_end_to_end_general']:.2f}× end to end; leaving out the "
+          f"structural zeros ({report['flops_per_path_step']['generated']} instead of "
+          f"{report['flops_per_path_step']['every_product']} flops per path-step): "
+          f"{report['kernel_only'] / report['kernel_only_every_product']:.2f}× alone")
     widths = report["vector_widths"]
     print(f"  vector width (end to end, no second moments, each in a fresh process): widest "
           f"{widths['widest']:.3g}, LLVM's default {widths['llvm_default']:.3g} "

@@ -21,6 +21,9 @@ general :func:`_kernel`, which takes the increments drawn beforehand.
 
 from __future__ import annotations
 
+from collections import namedtuple
+from typing import NamedTuple
+
 import numpy as np
 
 from ..core.vector_width import use_widest_vectors
@@ -193,15 +196,86 @@ UNROLLED_LIMIT = 12
 _unrolled = {}
 
 
-def _unrolled_source(n: int, nu: int) -> str:
+class Coefficients(NamedTuple):
+    """The arrays the kernel multiplies by: the plant rows of the step maps (M0, M1, M2 per distinct map), the
+    reference (the same on every path) folded into per-step biases (b0, b1, b2), the gains on x per stage
+    (Kx), the reference part of u per step (ur), and the weights Q and R."""
+
+    M0: np.ndarray
+    M1: np.ndarray
+    M2: np.ndarray
+    b0: np.ndarray
+    b1: np.ndarray
+    b2: np.ndarray
+    Kx: np.ndarray
+    ur: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+
+
+class Structure(namedtuple("Structure", Coefficients._fields)):
+    """Which :class:`Coefficients` are nonzero at some step, in some stage (True) — the rest are zero
+    everywhere, and the generated kernel leaves their products out.
+
+    Mechanical plants are the usual case: positions integrate velocities (rows of M0 with two entries), the
+    noise enters the velocities only (rows of M1 and M2 that are zero), Q and R are often diagonal. On
+    example 3 this removes about a third of a step's arithmetic. Leaving out a product with an exact zero
+    changes no result (x + 0·y is x).
+    """
+
+    __slots__ = ()
+
+    @classmethod
+    def dense(cls, n: int, nu: int) -> "Structure":
+        """Every coefficient taken as nonzero (the kernel for any loop of these dimensions)."""
+        full = lambda *shape: np.ones(shape, dtype=bool)  # noqa: E731
+        return cls.of(*(full(n, n),) * 3, *(full(n),) * 3, full(nu, n), full(nu), full(n, n), full(nu, nu))
+
+    @classmethod
+    def of(cls, *arrays) -> "Structure":
+        """From :class:`Coefficients` (or arrays in its order); leading axes (steps, stages) are merged."""
+        masks = []
+        for name, array in zip(cls._fields, arrays):
+            mask = np.asarray(array) != 0
+            trailing = 2 if name in ("M0", "M1", "M2", "Kx", "Q", "R") else 1
+            mask = mask.reshape((-1,) + mask.shape[mask.ndim - trailing:]).any(axis=0)
+            masks.append(tuple(map(tuple, mask.tolist())) if trailing == 2 else tuple(mask.tolist()))
+        return cls(*masks)
+
+
+    def flops(self, second_moments: bool = True) -> int:
+        """Floating-point operations of one path-step of the kernel generated for this structure (an FMA
+        counts two): what it computes, not what the dense arithmetic would."""
+        count = lambda mask: int(np.sum(mask))  # noqa: E731
+        upper = lambda mask: count(np.triu(np.asarray(mask) | np.asarray(mask).T))  # noqa: E731
+        update = 0
+        for matrix, bias, scaled in ((self.M0, self.b0, False), (self.M1, self.b1, True), (self.M2, self.b2, True)):
+            for row, present in zip(matrix, bias):
+                terms = count(row) + present
+                update += 2 * count(row) - 1 + present + 2 * scaled if terms else 0  # its sum, × and + of the part
+        n, nu = len(self.M0), len(self.R)
+        integrands = 3 * n + (2 * upper(self.Q) + n) + (2 * count(self.Kx) + count(self.ur) - nu) \
+            + (2 * upper(self.R) + nu) + 12  # e, |e|², e'Qe, u, u'Ru, sqrt and five sums
+        moments = n + (n * (n + 1) if second_moments else 0)  # Σ x and Σ x x' (upper triangle)
+        return update + integrands + moments
+
+
+def _unrolled_source(n: int, nu: int, structure: Structure | None = None) -> str:
     """The source of the kernel for n states and nu controls, every sum over i, j written out.
 
     With the dimensions fixed, one loop over the paths of a block holds all the arithmetic of a step, so the
     compiler vectorises it across paths with the state in registers, instead of a pass over a block's arrays
     per matrix entry as in :func:`_kernel`. The arithmetic is the same up to its order (e'Qe and u'Ru sum the
-    upper triangle). With ``draw`` it also draws each path's increments from the path's own stream.
+    upper triangle), and products with coefficients that ``structure`` says are zero are left out. With
+    ``draw`` it also draws each path's increments from the path's own stream.
     """
     X, N = range(n), range(nu)
+    nz = structure or Structure.dense(n, nu)
+
+    def total(*terms):
+        """``a + b + …`` of the terms that are there, ``0.0`` when none is."""
+        kept = [term for term, present in terms if present]
+        return " + ".join(kept) if kept else "0.0"
     lines = [
         "def kernel(x0, xr, h, stage, index, M0, M1, M2, b0, b1, b2, Kx, ur, dW, Q, R, v2_sum, second_moments,",
         "           threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz, draw, seed_words, purpose_words,",
@@ -295,21 +369,29 @@ def _unrolled_source(n: int, nu: int) -> str:
     lines += ["                    ee = " + " + ".join(f"e{i} * e{i}" for i in X)]
     # e'Qe and u'Ru over the upper triangle (Q and R are symmetric: the scenario checks it), the off-diagonal
     # weights doubled once per step
-    lines += ["                    eqe = " + " + ".join(f"e{i} * (" + " + ".join(f"Q{i}_{j} * e{j}" for j in X if j >= i)
-                                               + ")" for i in X)]
-    lines += [f"                    u{a} = w{a} + " + " + ".join(f"k{a}_{j} * y{j}" for j in X) for a in N]
-    lines += ["                    uru = " + " + ".join(f"u{a} * (" + " + ".join(f"R{a}_{b} * u{b}" for b in N if b >= a)
-                                               + ")" for a in N)]
+    def quadratic(v, W, size, mask):
+        rows = [(f"{v}{i} * ({total(*((f'{W}{i}_{j} * {v}{j}', mask[i][j] or mask[j][i]) for j in range(i, size)))})",
+                 any(mask[i][j] or mask[j][i] for j in range(i, size))) for i in range(size)]
+        return total(*rows)
+
+    lines += [f"                    eqe = {quadratic('e', 'Q', n, nz.Q)}"]
+    for a in N:
+        lines += [f"                    u{a} = " + total((f"w{a}", nz.ur[a]),
+                                                     *((f"k{a}_{j} * y{j}", nz.Kx[a][j]) for j in X))]
+    lines += [f"                    uru = {quadratic('u', 'R', nu, nz.R)}"]
     lines += ["                    local[0, column, p] += np.sqrt(ee) * step",
               "                    local[1, column, p] += ee * step",
               "                    local[2, column, p] += eqe * step",
               "                    local[3, column, p] += uru * step",
               "                    local[4, column, p] += v2"]
     for i in X:
-        drift = " + ".join([f"f{i}"] + [f"a{i}_{j} * y{j}" for j in X])
-        diffusion = " + ".join([f"g{i}"] + [f"c{i}_{j} * y{j}" for j in X])
-        milstein = " + ".join([f"l{i}"] + [f"d{i}_{j} * y{j}" for j in X])
-        lines += [f"                    x[{i}, p] = ({drift}) + ({diffusion}) * increment + ({milstein}) * second"]
+        parts = []
+        for bias, coefficient, matrix, vector, factor in (("f", "a", nz.M0, nz.b0, ""), ("g", "c", nz.M1, nz.b1,
+                                                           " * increment"), ("l", "d", nz.M2, nz.b2, " * second")):
+            terms = [(f"{bias}{i}", vector[i])] + [(f"{coefficient}{i}_{j} * y{j}", matrix[i][j]) for j in X]
+            if any(present for _, present in terms):
+                parts.append(f"({total(*terms)}){factor}")
+        lines += [f"                    x[{i}, p] = {' + '.join(parts) or '0.0'}"]
     lines += [
         "            for p in range(width):",
         "                total = 0.0",
@@ -324,10 +406,11 @@ def _unrolled_source(n: int, nu: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _unrolled_kernel(n: int, nu: int):
-    """The generated kernel for (n, nu), written once to a file in the cache folder so numba caches its machine
-    code there too (a new process neither generates nor compiles it again)."""
-    key = (n, nu)
+def _unrolled_kernel(n: int, nu: int, structure: Structure | None = None):
+    """The generated kernel for (n, nu) and the coefficients' structure, written once to a file in the cache
+    folder so numba caches its machine code there too (a new process neither generates nor compiles it again)."""
+    structure = structure or Structure.dense(n, nu)
+    key = (n, nu, structure)
     if key not in _unrolled:
         import hashlib
         import importlib.util
@@ -339,7 +422,7 @@ def _unrolled_kernel(n: int, nu: int):
         source = ("# generated by fmu_hinf.analysis.kernel._unrolled_source; do not edit\n"
                   "import numba\nimport numpy as np\n\n"
                   "from fmu_hinf.analysis.compiled_streams import attempt, finish, path_stream\n\n"
-                  + _unrolled_source(n, nu))
+                  + _unrolled_source(n, nu, structure))
         # numba's cache does not see the streams' source, which the kernel inlines: the name does
         streams = Path(compiled_streams.__file__).read_bytes()
         digest = hashlib.sha256(source.encode() + streams).hexdigest()[:16]
@@ -354,7 +437,7 @@ def _unrolled_kernel(n: int, nu: int):
             staged = path.with_suffix(f".{os.getpid()}.part")
             staged.write_text(source, encoding="utf-8")
             os.replace(staged, path)  # another process may be writing the same file: both are whole
-        spec = importlib.util.spec_from_file_location(f"fmu_hinf_kernel_n{n}_nu{nu}_{digest}", path)
+        spec = importlib.util.spec_from_file_location(path.stem.replace("kernel_", "fmu_hinf_kernel_"), path)
         module = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = module  # numba's cache finds the module's globals again by its name
         module.BLOCK = BLOCK
@@ -369,8 +452,26 @@ def generated(n: int) -> bool:
     return n <= UNROLLED_LIMIT
 
 
+def _coefficients(loop, maps) -> Coefficients:
+    """The kernel's coefficient arrays for a closed loop and its step maps."""
+    n, xr = loop.n, loop.reference
+    reference = lambda M, c: np.einsum("kij,kj->ki", M[maps.index][:, :n, n:], xr[:-1]) + c[:, :n]  # noqa: E731
+    gains = np.stack([stage.gain for stage in loop.stages])
+    ur = np.einsum("kij,kj->ki", gains[loop.stage - 1][:, :, n:], xr[:-1])
+    arrays = (maps.M0[:, :n, :n], maps.M1[:, :n, :n], maps.M2[:, :n, :n], reference(maps.M0, maps.c0),
+              reference(maps.M1, maps.c1), reference(maps.M2, maps.c2), gains[:, :, :n], ur, loop.scenario.Q,
+              loop.scenario.R)
+    return Coefficients(*(np.ascontiguousarray(array, dtype=float) for array in arrays))
+
+
+def structure(loop, maps) -> Structure:
+    """Which of the loop's kernel coefficients are nonzero (the structure its generated kernel is for)."""
+    return Structure.of(*_coefficients(loop, maps))
+
+
 def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | None = None,
-               second_moments: bool = True, threads: int | None = None, unrolled: bool = True):
+               second_moments: bool = True, threads: int | None = None, unrolled: bool = True,
+               structural_zeros: bool = True):
     """Run the kernel on a deterministic closed loop; returns (integrals, z_tN, z_T1, final_x2, sum_z, sum_zz).
 
     Parameters
@@ -387,6 +488,9 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     unrolled : bool
         Run the kernel generated for the loop's dimensions (n ≤ :data:`UNROLLED_LIMIT`); False runs the
         general one (the benchmark's baseline).
+    structural_zeros : bool
+        Generate the kernel for the coefficients that are nonzero (:class:`Structure`); False generates it
+        for any loop of these dimensions (a benchmark's baseline).
 
     The results are what :class:`~fmu_hinf.analysis.engine.Accumulator` holds
     after the same paths; ``sum_z``, ``sum_zz`` are summed over paths, not averaged.
@@ -399,33 +503,28 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     unrolled = unrolled and generated(n)
     if (dW is None) == (streams is None) or (streams is not None and not unrolled):
         raise ValueError("give the increments or, to a kernel that draws them, their streams")
-    kernel = _unrolled_kernel(n, nu) if unrolled else _get_kernel()
+    kernel = None if unrolled else _get_kernel()
     threads = threads or numba.get_num_threads()
     steps = maps.h.size
     if streams is None:
         paths, draw, seed, first_path, antithetic = dW.shape[0], False, 0, 0, False
     else:
         (seed, first_path, paths, antithetic), draw, dW = streams, True, np.zeros((1, 1))
-    xr = loop.reference
-    reference = lambda M, c: np.einsum("kij,kj->ki", M[maps.index][:, :n, n:], xr[:-1]) + c[:, :n]  # noqa: E731
-    gains = np.stack([stage.gain for stage in loop.stages])
-    ur = np.einsum("kij,kj->ki", gains[loop.stage - 1][:, :, n:], xr[:-1])
     integrals = np.zeros((5, paths, 3))
     z_tN = np.zeros((paths, 2 * n))
     z_T1 = np.zeros((paths, 2 * n))
     final_x2 = np.zeros(paths)
     sum_z = np.zeros((threads, steps + 1, 2 * n))
     sum_zz = np.zeros((threads, steps + 1, 2 * n, 2 * n) if second_moments else (threads, 1, 1, 1))
+    c = _coefficients(loop, maps)
     contiguous = lambda a, dtype=float: np.ascontiguousarray(a, dtype=dtype)  # noqa: E731
-    arguments = [contiguous(loop.scenario.plant.x0), contiguous(xr), contiguous(maps.h),
-                 contiguous(loop.stage, np.int64), contiguous(maps.index, np.int64), contiguous(maps.M0[:, :n, :n]),
-                 contiguous(maps.M1[:, :n, :n]), contiguous(maps.M2[:, :n, :n]), contiguous(reference(maps.M0, maps.c0)),
-                 contiguous(reference(maps.M1, maps.c1)), contiguous(reference(maps.M2, maps.c2)),
-                 contiguous(gains[:, :, :n]), contiguous(ur), contiguous(dW), contiguous(loop.scenario.Q),
-                 contiguous(loop.scenario.R), contiguous((loop.v * loop.v).sum(axis=1)), bool(second_moments),
-                 threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz]
+    arguments = [contiguous(loop.scenario.plant.x0), contiguous(loop.reference), contiguous(maps.h),
+                 contiguous(loop.stage, np.int64), contiguous(maps.index, np.int64), c.M0, c.M1, c.M2, c.b0, c.b1,
+                 c.b2, c.Kx, c.ur, contiguous(dW), c.Q, c.R, contiguous((loop.v * loop.v).sum(axis=1)),
+                 bool(second_moments), threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz]
     if unrolled:
         arguments += [draw, *stream_words(seed, BROWNIAN), int(first_path), int(paths), bool(antithetic)]
+        kernel = _unrolled_kernel(n, nu, Structure.of(*c) if structural_zeros else None)
     kernel(*arguments)
     total_zz = None
     if second_moments:
