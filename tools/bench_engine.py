@@ -190,7 +190,9 @@ def scaling(paths: int) -> list[dict]:
         started = time.perf_counter()
         kernel.accumulate(loop, maps, dW)
         per_second = rate(paths * dW.shape[1], time.perf_counter() - started)
-        flops = kernel.structure(loop, maps).flops()
+        # the general kernel computes every product; a generated one only those its structure has
+        flops = (kernel.structure(loop, maps) if kernel.generated(n)
+                 else kernel.Structure.dense(n, scenario.plant.nu)).flops()
         rows.append({"n": n, "nu": scenario.plant.nu, "kernel": "generated" if kernel.generated(n)
                      else "general", "path_steps_per_second": per_second, "flops_per_path_step": flops,
                      "gflops": per_second * flops / 1e9})
