@@ -1,14 +1,16 @@
 """Adaptation study: tracking after a reference change with and without adaptation and with an oracle;
 detection delays; the bumps of u; false alarms when nothing changes.
 
-    python tools/bench_adaptation.py [--paths 1000] [--paths-example5 20] [--json]
+    python tools/bench_adaptation.py [--paths 1000] [--paths-example5 20] [--seeds 20]
+                                     [--only changes|false-alarms] [--bandwidth 50] [--json]
 
 For each built-in scenario whose reference changes (example4, …), the same paths (the same Brownian
 and noise streams) run three ways: the tN design kept to the end, the adapting controller, and an
 oracle told each change that switches at its time to the design for the true new Ar. For examples 1–3,
 whose reference never changes, the adapting controller's false alarms are counted with the reference
 disturbance v3 replaced by band-limited noise (0.05, 50 Hz): with their deterministic v3 every path
-sees the same reference, and a rate over paths would mean nothing (docs/adaptation.md). example5
+sees the same reference, and a rate over paths would mean nothing (docs/adaptation.md); each example
+runs with seeds 1 … 20, and the runs are also pooled. example5
 runs fewer paths: each of its paths re-designs three to six times, and the Theorem 3 (effort) design
 takes seconds on its circling references. Nothing here is asserted; the tables in
 docs/adaptation.md come from this script.
@@ -21,20 +23,28 @@ import json
 import sys
 import time
 
+import numpy as np
+import scipy.stats
+
 from fmu_hinf import load_scenario
-from fmu_hinf.analysis.adaptation import adaptation_study, false_alarm_study
+from fmu_hinf.analysis.adaptation import adaptation_study, false_alarm_study, null_rate_interval
 from fmu_hinf.app.scenario_files import builtin_scenarios
 from fmu_hinf.core.signals import parse_signal
 from fmu_hinf.core.threads import single_threaded
 
 NOISE = {"kind": "noise", "intensity": 0.05, "bandwidth": 50.0}
-SEEDS = (1, 2, 3, 4, 5)
-"""The false-alarm study runs each example with these seeds: a 95 % interval misses one run in twenty."""
+SEEDS = 20
+"""The false-alarm study runs each example with seeds 1 … SEEDS. A 95 % interval misses one run in twenty
+even when the detector's rate is exactly right, so one run per example cannot tell a biased detector from
+an unlucky seed; twenty runs, and their pooled rate against the pooled interval, can."""
 
 
-def with_noisy_reference(scenario):
-    """The scenario with v3 replaced by band-limited noise, so that every path's reference differs."""
-    v3 = parse_signal("v3", NOISE, scenario.B3.shape[1])
+def with_noisy_reference(scenario, bandwidth: float = NOISE["bandwidth"]):
+    """The scenario with v3 replaced by band-limited noise, so that every path's reference differs.
+
+    With a bandwidth far above 1/h (1000 Hz: the noise forgets itself within a step) the detector's
+    residuals of different periods are exactly independent, as its threshold assumes."""
+    v3 = parse_signal("v3", {**NOISE, "bandwidth": bandwidth}, scenario.B3.shape[1])
     return scenario.replace(disturbances={**scenario.disturbances, "v3": v3})
 
 
@@ -43,22 +53,40 @@ def note(text: str) -> None:
 
 
 @single_threaded
-def measure(paths: int, fewer: dict) -> dict:
-    studies, alarms = [], []
+def measure(paths: int, fewer: dict, seeds: int = SEEDS, only: str | None = None,
+            bandwidth: float = NOISE["bandwidth"]) -> dict:
+    studies, alarms, pooled = [], [], []
     for name in builtin_scenarios():
         scenario = load_scenario(name)
         started = time.perf_counter()
-        if scenario.changes:
+        if scenario.changes and only != "false-alarms":
             result = adaptation_study(scenario, fewer.get(name, paths), chunk=min(250, fewer.get(name, paths)),
                                       progress=lambda text: note(f"{name}: {text}"))
             studies.append({"scenario": name, **result, "seconds": time.perf_counter() - started})
-        else:
-            for seed in SEEDS:
+        elif not scenario.changes and only != "changes":
+            runs = []
+            for seed in range(1, seeds + 1):
                 started = time.perf_counter()
-                result = false_alarm_study(with_noisy_reference(scenario).replace(seed=seed), paths,
+                result = false_alarm_study(with_noisy_reference(scenario, bandwidth).replace(seed=seed), paths,
                                            progress=lambda text: note(f"{name} seed {seed} (false alarms): {text}"))
-                alarms.append({**result, "seconds": time.perf_counter() - started})
-    return {"paths": paths, "changes": studies, "false_alarms": alarms}
+                runs.append({**result, "seconds": time.perf_counter() - started})
+            alarms += runs
+            pooled.append(pool(scenario, runs))
+    return {"paths": paths, "seeds": seeds, "bandwidth": bandwidth, "changes": studies, "false_alarms": alarms,
+            "pooled": pooled}
+
+
+def pool(scenario, runs: list[dict]) -> dict:
+    """All the runs of one example as one study: the pooled rate against the law of the pooled rate."""
+    tests = np.concatenate([run["tests_per_path"] for run in runs])
+    options = with_noisy_reference(scenario).replace(adapt=True).adapting
+    inside = sum(run["interval"][0] <= run["rate"] <= run["interval"][1] for run in runs)
+    return {"scenario": scenario.name, "runs": len(runs), "inside": inside,
+            # how often a detector whose rate is exactly right leaves this many runs or more outside
+            "p_outside": float(scipy.stats.binom.sf(len(runs) - inside - 1, len(runs), 0.05)),
+            "rate": sum(run["alarms"] for run in runs) / sum(run["tests"] for run in runs),
+            "interval": null_rate_interval(scenario.n, options, tests),
+            "lowest": min(run["rate"] for run in runs), "highest": max(run["rate"] for run in runs)}
 
 
 def _paths(study: dict) -> str:
@@ -66,6 +94,13 @@ def _paths(study: dict) -> str:
 
 
 def print_tables(data: dict) -> None:
+    if data["changes"]:
+        print_changes(data)
+    if data["false_alarms"]:
+        print_false_alarms(data)
+
+
+def print_changes(data: dict) -> None:
     print("Reference changes: RMS |e| from each change to the next (or Tf), ± one standard error")
     print()
     print("| scenario | after the change at | no adaptation | adaptation | oracle | no adaptation / adaptation | "
@@ -91,30 +126,48 @@ def print_tables(data: dict) -> None:
         print(f"| {_paths(study)} | {study['alarms']:.3g} | {study['redesigns']:.3g} | {study['refused']:.3g} | "
               f"{jump.get('median', float('nan')):.3g}, {jump.get('max', float('nan')):.3g} | "
               f"{transient.get('median', float('nan')):.3g} | {study['seconds']:.0f} s |")
+
+
+
+def print_false_alarms(data: dict) -> None:
+    print(f"False alarms with no change, {data['paths']} paths per run over [tN, Tf], seeds 1–{data['seeds']}, "
+          f"v3 = band-limited noise ({NOISE['intensity']:g}, {data['bandwidth']:g} Hz): every window after the "
+          "calibration tested against the tN model "
+          "(redesign = false)")
     print()
-    print(f"False alarms with no change, {data['paths']} paths over [tN, Tf], v3 = band-limited noise: every window "
-          "after the calibration tested against the tN model (redesign = false)")
+    print("| scenario | asked per window | seed 1 (the scenario's own) | its 95 % interval | runs inside their "
+          "interval | P(this many outside) | lowest, highest run | pooled over all runs | pooled 95 % interval |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for pooled in data["pooled"]:
+        runs = [row for row in data["false_alarms"] if row["scenario"] == pooled["scenario"]]
+        own = next(row for row in runs if row["seed"] == 1)
+        low, high = pooled["interval"]
+        print(f"| {pooled['scenario']} | {own['asked']:g} | {own['rate']:.4f} | [{own['interval'][0]:.4f}, "
+              f"{own['interval'][1]:.4f}] | {pooled['inside']} of {pooled['runs']} | {pooled['p_outside']:.2f} | "
+              f"{pooled['lowest']:.4f}, {pooled['highest']:.4f} | {pooled['rate']:.5f} | [{low:.5f}, {high:.5f}] |")
     print()
-    print("| scenario | seed | asked per window | measured | its 95 % interval | binomial 95 % interval | "
-          "windows | alarms | inside | wall time |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for row in data["false_alarms"]:
-        low, high = row["interval"]
-        blow, bhigh = row["binomial_interval"]
-        inside = "yes" if low <= row["rate"] <= high else "no"
-        print(f"| {row['scenario']} | {row['seed']} | {row['asked']:g} | {row['rate']:.4f} | [{low:.4f}, {high:.4f}] | "
-              f"[{blow:.4f}, {bhigh:.4f}] | {row['tests']} | {row['alarms']} | {inside} | {row['seconds']:.0f} s |")
-    inside = sum(row["interval"][0] <= row["rate"] <= row["interval"][1] for row in data["false_alarms"])
-    print(f"\n{inside} of {len(data['false_alarms'])} runs inside their 95 % interval.")
+    for pooled in data["pooled"]:
+        runs = [row for row in data["false_alarms"] if row["scenario"] == pooled["scenario"]]
+        print(f"* {pooled['scenario']}, by seed: " + ", ".join(
+            f"{row['rate']:.4f}" + ("" if row["interval"][0] <= row["rate"] <= row["interval"][1] else " (outside)")
+            for row in runs) + f"; {runs[0]['tests']} windows per run, {sum(r['seconds'] for r in runs):.0f} s")
+    inside = sum(pooled["inside"] for pooled in data["pooled"])
+    total = sum(pooled["runs"] for pooled in data["pooled"])
+    print(f"\n{inside} of {total} runs inside their 95 % interval (a detector with exactly the asked rate: "
+          f"{0.95 * total:.0f} on average).")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--paths", type=int, default=1000, help="paths per study (default 1000)")
     parser.add_argument("--paths-example5", type=int, default=20, help="paths of the example5 study (default 20)")
+    parser.add_argument("--seeds", type=int, default=SEEDS, help=f"false-alarm runs per example (default {SEEDS})")
+    parser.add_argument("--only", choices=("changes", "false-alarms"), help="run one of the two studies")
+    parser.add_argument("--bandwidth", type=float, default=NOISE["bandwidth"],
+                        help=f"of the false-alarm runs' v3 noise, in Hz (default {NOISE['bandwidth']:g})")
     parser.add_argument("--json", action="store_true", help="also print the results as JSON (to stderr)")
     args = parser.parse_args()
-    data = measure(args.paths, {"example5": args.paths_example5})
+    data = measure(args.paths, {"example5": args.paths_example5}, args.seeds, args.only, args.bandwidth)
     print_tables(data)
     if args.json:
         print(json.dumps(data, indent=2), file=sys.stderr)

@@ -177,7 +177,7 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
         ``interval``: where the measured rate falls with probability 0.95 when the model is right
         (:func:`null_rate_interval`: the windows of one path share its calibration, so they are not
         independent); ``binomial_interval``: the interval if every window were independent;
-        ``paths_with_alarm``.
+        ``paths_with_alarm``; ``tests_per_path`` (to pool runs: :func:`null_rate_interval` of their paths).
 
     Examples
     --------
@@ -210,7 +210,7 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
             "tests": int(tested.sum()), "alarms": int(alarmed.sum()), "rate": float(rate),
             "interval": null_rate_interval(scenario.n, options, tested.astype(int)),
             "binomial_interval": [asked - 1.96 * binomial, asked + 1.96 * binomial],
-            "paths_with_alarm": float((alarmed > 0).mean())}
+            "paths_with_alarm": float((alarmed > 0).mean()), "tests_per_path": tested.astype(int).tolist()}
 
 
 def null_rate_interval(n: int, options, tests: np.ndarray, *, replications: int = 200,
