@@ -1,6 +1,5 @@
 """FMUs in hosts nobody here wrote: the ecos CLI (C++, no Python of its own)."""
 
-import os
 import stat
 from pathlib import Path
 

@@ -9,7 +9,7 @@ from fmu_hinf.core.errors import InputError
 from fmu_hinf.synthesis.lmi import theorem2_lmi
 from fmu_hinf.synthesis.lyapunov import mean_square_stable, solve_generalized_lyapunov
 from fmu_hinf.synthesis import riccati
-from fmu_hinf.synthesis.riccati import RiccatiFailure, find_fold, min_rho_riccati, solve_riccati
+from fmu_hinf.synthesis.riccati import RiccatiFailure, find_fold, solve_riccati
 from fmu_hinf.core.systems import AugmentedSystem, Plant
 from fmu_hinf.synthesis.state_feedback import min_rho_theorem2, synthesize_theorem2
 from fmu_hinf.synthesis.error_feedback import _FoldOracle, fixed_gain_min_rho, synthesize_theorem3

@@ -32,7 +32,6 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
-import zipfile
 from pathlib import Path
 
 from ..core.errors import BuildError

@@ -111,7 +111,7 @@ class GuardedSlave(Fmi2Slave):
                 raise Rejected(f"Set refused: {fmi_name} is a fixed parameter; it can be set only before "
                                f"ExitInitializationMode")
             if self.phase == "terminated":
-                raise Rejected(f"Set refused: the FMU is terminated; reset it first")
+                raise Rejected("Set refused: the FMU is terminated; reset it first")
             if dtype is float and not (math.isfinite(value) and abs(value) <= LARGEST):
                 raise Rejected(f"{fmi_name} = {value!r} rejected: values must be finite and at most {LARGEST:g} in "
                                f"magnitude; {self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
