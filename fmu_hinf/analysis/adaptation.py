@@ -11,10 +11,11 @@ without changes and counts its alarms.
 from __future__ import annotations
 
 import dataclasses
+from functools import lru_cache
 
 import numpy as np
 
-from ..core.adaptation import window_statistics
+from ..core.adaptation import detection_threshold, window_statistics
 from ..core.errors import InputError
 from ..core.grid import time_tolerance
 from ..core.scenario import Scenario
@@ -213,23 +214,54 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
             "paths_with_alarm": float((alarmed > 0).mean()), "tests_per_path": tested.astype(int).tolist()}
 
 
-def null_rate_interval(n: int, options, tests: np.ndarray, *, replications: int = 200,
-                       seed: int = 20251215) -> list[float]:
+def null_rate_interval(n: int, options, tests: np.ndarray, *, simulated_paths: int = 100_000,
+                       replications: int = 4000, seed: int = 20251215) -> list[float]:
     """The central 95 % of the pooled false-alarm rate when the model is right, for paths that test
     ``tests[p]`` windows each against one calibration.
 
-    The detector's statistic is pivotal, so so is the pooled rate: it is simulated with standard normals
-    (``replications`` runs of all the paths), the law the measured rate must follow.
+    The windows of one path share its calibration, so they are not independent; the paths are. The number
+    of alarms of a path that tests t windows has one law, since the detector's statistic is pivotal: it is
+    simulated once with standard normals (``simulated_paths`` paths per distinct t, kept for the process),
+    and the pooled rate's law follows by drawing every path's count from it, ``replications`` times.
+
+    Examples
+    --------
+    >>> from fmu_hinf.core.adaptation import AdaptationOptions
+    >>> options = AdaptationOptions(enabled=True).resolved(1, 21, 0.05, 0.01)
+    >>> low, high = null_rate_interval(1, options, np.full(1000, 19))
+    >>> bool(low < 0.01 < high), bool(high - low < 0.005)
+    (True, True)
     """
+    tests = np.asarray(tests, dtype=int)
     generator = np.random.Generator(np.random.PCG64(seed))
-    threshold = options.threshold(n)
-    M, w = options.calibration, options.window
-    most = int(tests.max())
-    rates = np.empty(replications)
-    counted = np.arange(most)[None, :] < tests[:, None]
-    for replication in range(replications):
-        draws = generator.standard_normal((tests.size, M + most * w, n))
-        windows = draws[:, M:].reshape(tests.size, most, w, n)
-        alarms = np.stack([window_statistics(draws[:, :M], windows[:, j]) > threshold for j in range(most)], axis=1)
-        rates[replication] = (alarms & counted).sum() / tests.sum()
+    totals = np.zeros(replications)
+    for count in np.unique(tests[tests > 0]):
+        law = _null_alarm_counts(n, options.calibration, options.window, options.false_alarm, int(count),
+                                 simulated_paths, seed)
+        paths = int((tests == count).sum())
+        rows = max(1, 4_000_000 // paths)  # draws of at most 4 million counts at a time
+        for first in range(0, replications, rows):
+            block = min(rows, replications - first)
+            totals[first:first + block] += law[generator.integers(0, law.size, (block, paths))].sum(axis=1)
+    rates = totals / max(int(tests.sum()), 1)
     return [float(value) for value in np.quantile(rates, [0.025, 0.975])]
+
+
+@lru_cache(maxsize=16)
+def _null_alarm_counts(n: int, calibration: int, window: int, false_alarm: float, tests: int, paths: int,
+                       seed: int) -> np.ndarray:
+    """Alarms of ``paths`` simulated paths that each test ``tests`` windows against their own calibration of
+    standard normals (the law of one path's count when the model is right)."""
+    generator = np.random.Generator(np.random.PCG64([seed, n, calibration, window, tests]))
+    threshold = detection_threshold(n, calibration, window, false_alarm)
+    counts = np.zeros(paths, dtype=np.int64)
+    block = max(1, 2_000_000 // ((calibration + tests * window) * n))
+    for first in range(0, paths, block):
+        size = min(block, paths - first)
+        draws = generator.standard_normal((size, calibration + tests * window, n))
+        for j in range(tests):
+            start = calibration + j * window
+            counts[first:first + size] += window_statistics(draws[:, :calibration],
+                                                            draws[:, start:start + window]) > threshold
+    counts.flags.writeable = False
+    return counts
