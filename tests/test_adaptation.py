@@ -234,6 +234,18 @@ def test_the_oracle_designs_for_the_true_new_reference(example4):
 def test_monte_carlo_reports_the_adaptation(adapting):
     mc = run_monte_carlo(adapting, 4)
     assert mc.adaptation["paths_with_alarm"] == 1.0 and mc.adaptation["redesigns"] >= 1
+    assert mc.adaptation["paths_redesigned"] == 1.0
+
+
+def test_montecarlo_says_that_star_is_not_the_theorems_check_for_paths_that_redesigned(capsys):
+    import json
+    from fmu_hinf.app.cli import main
+    assert main(["montecarlo", "example4", "--paths", "4", "--adapt", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["adaptation"]["paths_redesigned"] == 1.0
+    assert summary["star_note"].startswith("100.0% of the paths re-designed: ")
+    assert main(["montecarlo", "example4", "--paths", "4", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["star_note"] is None
 
 
 # -- the FMUs and the master -------------------------------------------------------------------------

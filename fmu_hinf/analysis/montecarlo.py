@@ -73,8 +73,8 @@ class MonteCarlo:
     design : Design
         The tN design (of an adapting controller: the one every path starts from).
     adaptation : dict or None
-        An adapting controller's means per path of ``alarms``, ``redesigns``, ``refused``, and
-        ``paths_with_alarm`` (a fraction); None when it does not adapt.
+        An adapting controller's means per path of ``alarms``, ``redesigns``, ``refused``, and the
+        fractions ``paths_with_alarm`` and ``paths_redesigned``; None when it does not adapt.
     """
 
     paths: int
@@ -222,7 +222,8 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     # a kernel that draws the increments itself needs no buffer for them; otherwise the kernel is done with a
     # chunk's increments when it returns, so the chunks share one buffer
     dW_buffer = np.empty((min(chunk, paths), steps)) if fast and not inside else None
-    counts = {"alarms": 0, "redesigns": 0, "refused": 0, "paths_with_alarm": 0} if scenario.adaptation.enabled else None
+    counts = ({"alarms": 0, "redesigns": 0, "refused": 0, "paths_with_alarm": 0, "paths_redesigned": 0}
+              if scenario.adaptation.enabled else None)
     for first in range(0, paths, chunk):
         block = min(chunk, paths - first)
         if not inside:
@@ -246,7 +247,8 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
             if counts is not None and controller.adaptation is not None:
                 adaptation = controller.adaptation
                 for name, values in (("alarms", adaptation.alarms), ("redesigns", adaptation.redesigns),
-                                     ("refused", adaptation.refusals), ("paths_with_alarm", adaptation.alarms > 0)):
+                                     ("refused", adaptation.refusals), ("paths_with_alarm", adaptation.alarms > 0),
+                                     ("paths_redesigned", adaptation.redesigns > 0)):
                     counts[name] += int(np.sum(values))
             block_integrals, block_tN, block_T1 = accumulator.integrals, accumulator.z_tN, accumulator.z_T1
             block_x2, block_z, block_zz = accumulator.final_x2, accumulator.sum_z, accumulator.sum_zz

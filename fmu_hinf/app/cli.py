@@ -87,6 +87,14 @@ def _montecarlo(args) -> int:
         exact, star_theorem, weak = {"scheme": unknown, "exact": unknown}, [(None, None), (None, None)], None
         exact_note = str(exc)
     star_exact, final_exact = exact["exact"]["star"], exact["exact"]["final"]
+    redesigned = mc.adaptation["paths_redesigned"] if mc.adaptation is not None else 0.0
+    # (★) is stated for one pair of gains; a path that re-designed ran others after its re-design
+    star_note = None
+    if redesigned:
+        star_note = (f"{redesigned:.1%} of the paths re-designed: for them the Monte Carlo (★) columns, which weigh "
+                     f"x̃ with the tN design's P2 and P3, are not the theorem's check"
+                     + ("; the exact columns are the tN design's loop without re-designs" if exact_note is None
+                        else ""))
     rms, rms_se = mc.stage_rms_e()
     mean, mean_se = mc.stage_mean_e()
     final = mc.final_x2()
@@ -104,7 +112,7 @@ def _montecarlo(args) -> int:
         "stage_rms_e_scheme": exact["scheme"]["rms"], "stage_rms_e_exact": exact["exact"]["rms"],
         "E_x_Tf_squared_mc": final[0], "E_x_Tf_squared_mc_se": final[1],
         "E_x_Tf_squared_scheme": exact["scheme"]["final"], "E_x_Tf_squared_exact": final_exact,
-        "weak_error": weak, "exact_note": exact_note, "adaptation": mc.adaptation,
+        "weak_error": weak, "exact_note": exact_note, "star_note": star_note, "adaptation": mc.adaptation,
     }
     if args.json:
         print_json(summary)
@@ -123,6 +131,8 @@ def _montecarlo(args) -> int:
               f"{fmt(of_scheme[0]):>10}, {fmt(of_scheme[1]):<10}   {fmt(continuous[0]):>10}, {fmt(continuous[1])}")
     if exact_note:
         print(f"  exact moments: {exact_note}")
+    if star_note:
+        print(f"  {star_note}")
     if mc.adaptation is not None:
         a = mc.adaptation
         print(f"adaptation: per path {a['alarms']:.3g} alarms, {a['redesigns']:.3g} re-designs, {a['refused']:.3g} "
