@@ -143,7 +143,7 @@ def print_false_alarms(data: dict) -> None:
         own = next(row for row in runs if row["seed"] == 1)
         low, high = pooled["interval"]
         print(f"| {pooled['scenario']} | {own['asked']:g} | {own['rate']:.4f} | [{own['interval'][0]:.4f}, "
-              f"{own['interval'][1]:.4f}] | {pooled['inside']} of {pooled['runs']} | {pooled['p_outside']:.2f} | "
+              f"{own['interval'][1]:.4f}] | {pooled['inside']} of {pooled['runs']} | {pooled['p_outside']:.2g} | "
               f"{pooled['lowest']:.4f}, {pooled['highest']:.4f} | {pooled['rate']:.5f} | [{low:.5f}, {high:.5f}] |")
     print()
     for pooled in data["pooled"]:
