@@ -13,10 +13,13 @@ arrays), so the per-path arithmetic vectorises; one thread per core takes a
 contiguous range of paths and keeps its own partial sums.
 
 Two kernels: for n ≤ :data:`UNROLLED_LIMIT` one generated for the loop's
-dimensions (:func:`_unrolled_source`: every sum written out, one vectorised
-loop per step, the increments drawn inside from each path's stream), written
-to the user's cache folder so numba caches its machine code; above it, the
-general :func:`_kernel`, which takes the increments drawn beforehand.
+dimensions and the :class:`Structure` of its coefficients
+(:func:`_unrolled_source`: every sum written out without the products by
+coefficients that are always zero, one vectorised loop per step, the
+increments drawn inside from each path's stream), written to the user's cache
+folder so numba caches its machine code (each new structure compiles once);
+above it, the general :func:`_kernel`, which takes the increments drawn
+beforehand.
 """
 
 from __future__ import annotations
@@ -241,7 +244,6 @@ class Structure(namedtuple("Structure", Coefficients._fields)):
             mask = mask.reshape((-1,) + mask.shape[mask.ndim - trailing:]).any(axis=0)
             masks.append(tuple(map(tuple, mask.tolist())) if trailing == 2 else tuple(mask.tolist()))
         return cls(*masks)
-
 
     def flops(self, second_moments: bool = True) -> int:
         """Floating-point operations of one path-step of the kernel generated for this structure (an FMA
