@@ -1,7 +1,7 @@
 """Adaptation study: tracking after a reference change with and without adaptation and with an oracle;
 detection delays; the bumps of u; false alarms when nothing changes.
 
-    python tools/bench_adaptation.py [--paths 1000] [--paths-example5 20] [--seeds 20]
+    python tools/bench_adaptation.py [--paths 1000] [--paths-example5 100] [--seeds 20]
                                      [--only changes|false-alarms] [--bandwidth 50] [--json]
 
 For each built-in scenario whose reference changes (example4, …), the same paths (the same Brownian
@@ -10,9 +10,9 @@ oracle told each change that switches at its time to the design for the true new
 whose reference never changes, the adapting controller's false alarms are counted with the reference
 disturbance v3 replaced by band-limited noise (0.05, 50 Hz): with their deterministic v3 every path
 sees the same reference, and a rate over paths would mean nothing (docs/adaptation.md); each example
-runs with seeds 1 … 20, and the runs are also pooled. example5
-runs fewer paths: each of its paths re-designs three to six times, and the Theorem 3 (effort) design
-takes seconds on its circling references. Nothing here is asserted; the tables in
+runs with seeds 1 … 20, and the runs are also pooled. example5 runs 100 paths: each of its paths
+re-designs five to six times, and the Theorem 3 (effort) design takes a second or more on its
+circling references (about half an hour for the three runs). Nothing here is asserted; the tables in
 docs/adaptation.md come from this script.
 """
 
@@ -160,7 +160,8 @@ def print_false_alarms(data: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--paths", type=int, default=1000, help="paths per study (default 1000)")
-    parser.add_argument("--paths-example5", type=int, default=20, help="paths of the example5 study (default 20)")
+    parser.add_argument("--paths-example5", type=int, default=100,
+                        help="paths of the example5 study (default 100)")
     parser.add_argument("--seeds", type=int, default=SEEDS, help=f"false-alarm runs per example (default {SEEDS})")
     parser.add_argument("--only", choices=("changes", "false-alarms"), help="run one of the two studies")
     parser.add_argument("--bandwidth", type=float, default=NOISE["bandwidth"],
