@@ -216,6 +216,17 @@ def test_the_false_alarm_rate_is_the_one_asked_for():
     assert result["tests"] == 300 * 19  # (5 s − 20 calibration samples of 0.05 s) / windows of 4
 
 
+def test_pooled_false_alarm_studies_count_every_path_and_narrow_the_interval():
+    from fmu_hinf.analysis.adaptation import pooled_false_alarms
+    noisy = noisy_reference(load_scenario("example1"))
+    studies = [false_alarm_study(noisy.replace(seed=seed), 100) for seed in (1, 2)]
+    pooled = pooled_false_alarms(noisy, studies)
+    assert pooled["tests"] == sum(study["tests"] for study in studies)
+    assert pooled["rate"] == sum(study["alarms"] for study in studies) / pooled["tests"]
+    width = lambda interval: interval[1] - interval[0]  # noqa: E731
+    assert width(pooled["interval"]) < min(width(study["interval"]) for study in studies)
+
+
 @pytest.mark.slow
 def test_adaptation_tracks_the_changed_reference_close_to_the_oracle_without_bumps(example4):
     result = adaptation_study(example4, 40, chunk=20)

@@ -23,11 +23,10 @@ import json
 import sys
 import time
 
-import numpy as np
 import scipy.stats
 
 from fmu_hinf import load_scenario
-from fmu_hinf.analysis.adaptation import adaptation_study, false_alarm_study, null_rate_interval
+from fmu_hinf.analysis.adaptation import adaptation_study, false_alarm_study, pooled_false_alarms
 from fmu_hinf.app.scenario_files import builtin_scenarios
 from fmu_hinf.core.signals import parse_signal
 from fmu_hinf.core.threads import single_threaded
@@ -78,14 +77,12 @@ def measure(paths: int, fewer: dict, seeds: int = SEEDS, only: str | None = None
 
 def pool(scenario, runs: list[dict]) -> dict:
     """All the runs of one example as one study: the pooled rate against the law of the pooled rate."""
-    tests = np.concatenate([run["tests_per_path"] for run in runs])
-    options = with_noisy_reference(scenario).replace(adapt=True).adapting
     inside = sum(run["interval"][0] <= run["rate"] <= run["interval"][1] for run in runs)
+    pooled = pooled_false_alarms(scenario, runs)
     return {"scenario": scenario.name, "runs": len(runs), "inside": inside,
             # how often a detector whose rate is exactly right leaves this many runs or more outside
             "p_outside": float(scipy.stats.binom.sf(len(runs) - inside - 1, len(runs), 0.05)),
-            "rate": sum(run["alarms"] for run in runs) / sum(run["tests"] for run in runs),
-            "interval": null_rate_interval(scenario.n, options, tests),
+            "rate": pooled["rate"], "interval": pooled["interval"],
             "lowest": min(run["rate"] for run in runs), "highest": max(run["rate"] for run in runs)}
 
 

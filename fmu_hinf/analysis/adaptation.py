@@ -178,7 +178,7 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
         ``interval``: where the measured rate falls with probability 0.95 when the model is right
         (:func:`null_rate_interval`: the windows of one path share its calibration, so they are not
         independent); ``binomial_interval``: the interval if every window were independent;
-        ``paths_with_alarm``; ``tests_per_path`` (to pool runs: :func:`null_rate_interval` of their paths).
+        ``paths_with_alarm``; ``tests_per_path`` (to pool runs: :func:`pooled_false_alarms`).
 
     Examples
     --------
@@ -194,7 +194,7 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
     if scenario.changes:
         raise InputError("reference.changes", "the false-alarm study needs a reference that never changes")
     paths, chunk = as_count("paths", paths, minimum=2), as_count("chunk", chunk)
-    monitor = scenario.replace(adaptation=dataclasses.replace(scenario.adaptation, enabled=True, redesign=False))
+    monitor = _monitoring(scenario)
     alarmed, tested = [], []
     for first in range(0, paths, chunk):
         block = min(chunk, paths - first)
@@ -212,6 +212,20 @@ def false_alarm_study(scenario: Scenario, paths: int = 1000, *, chunk: int = 250
             "interval": null_rate_interval(scenario.n, options, tested.astype(int)),
             "binomial_interval": [asked - 1.96 * binomial, asked + 1.96 * binomial],
             "paths_with_alarm": float((alarmed > 0).mean()), "tests_per_path": tested.astype(int).tolist()}
+
+
+def _monitoring(scenario: Scenario) -> Scenario:
+    """The scenario with its detector on and re-designs off: every window is tested against the tN model."""
+    return scenario.replace(adaptation=dataclasses.replace(scenario.adaptation, enabled=True, redesign=False))
+
+
+def pooled_false_alarms(scenario: Scenario, studies: list[dict]) -> dict:
+    """Several :func:`false_alarm_study` results of one scenario (other seeds) as one study: ``rate``, ``tests``,
+    ``alarms`` over all their paths and the pooled rate's ``interval`` (:func:`null_rate_interval`)."""
+    tests = np.concatenate([study["tests_per_path"] for study in studies])
+    alarms = sum(study["alarms"] for study in studies)
+    return {"tests": int(tests.sum()), "alarms": int(alarms), "rate": alarms / max(int(tests.sum()), 1),
+            "interval": null_rate_interval(scenario.n, _monitoring(scenario).adapting, tests)}
 
 
 def null_rate_interval(n: int, options, tests: np.ndarray, *, simulated_paths: int = 100_000,
