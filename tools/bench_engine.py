@@ -45,6 +45,19 @@ def rate(path_steps: float, seconds: float) -> float:
     return path_steps / seconds
 
 
+def end_to_end(scenario, design, paths: int, *, second_moments: bool = True, chunk: int | None = None) -> float:
+    """Path-steps/s of a whole compiled Monte Carlo run, compiled outside the timing, the best of three (a run's
+    speed moves with what else the machine does)."""
+    run_monte_carlo(scenario, 256, design=design, engine="numba")
+    chunking = {} if chunk is None else {"chunk": chunk}
+    best = float("inf")
+    for _ in range(3):
+        started = time.perf_counter()
+        run_monte_carlo(scenario, paths, design=design, engine="numba", second_moments=second_moments, **chunking)
+        best = min(best, time.perf_counter() - started)
+    return rate(paths * (scenario.grid().size - 1), best)
+
+
 def measure(paths: int, loop_paths: int) -> dict:
     scenario = load_scenario("example3")
     design = design_scenario(scenario)
@@ -57,14 +70,8 @@ def measure(paths: int, loop_paths: int) -> dict:
                                          ("kernel_end_to_end_without_second_moments", kernel.UNROLLED_LIMIT, False)):
         default, kernel.UNROLLED_LIMIT = kernel.UNROLLED_LIMIT, limit  # 0: every n takes the general kernel
         try:
-            run_monte_carlo(scenario, 256, design=design, engine="numba")  # compile once, outside the timing
-            best = float("inf")
-            for _ in range(3):  # the best of three: a run's speed moves with what else the machine does
-                started = time.perf_counter()
-                run_monte_carlo(scenario, paths, design=design, engine="numba", chunk=min(paths, 20_000),
-                                second_moments=second_moments)
-                best = min(best, time.perf_counter() - started)
-            report[label] = rate(paths * steps, best)
+            report[label] = end_to_end(scenario, design, paths, second_moments=second_moments,
+                                       chunk=min(paths, 20_000))
         finally:
             kernel.UNROLLED_LIMIT = default
 
@@ -112,21 +119,13 @@ def measure(paths: int, loop_paths: int) -> dict:
 
 
 VECTOR_WIDTH_RUN = """
-import json, time
-from fmu_hinf import design_scenario, load_scenario, run_monte_carlo
+import json, sys
+sys.path.insert(0, TOOLS)
+from bench_engine import end_to_end
+from fmu_hinf import design_scenario, load_scenario
 
 scenario = load_scenario("example3")
-design = design_scenario(scenario)
-run_monte_carlo(scenario, 256, design=design, engine="numba")
-
-
-def seconds():
-    started = time.perf_counter()
-    run_monte_carlo(scenario, PATHS, design=design, engine="numba", second_moments=False)
-    return time.perf_counter() - started
-
-
-print(json.dumps(PATHS * (scenario.grid().size - 1) / min(seconds() for _ in range(3))))
+print(json.dumps(end_to_end(scenario, design_scenario(scenario), PATHS, second_moments=False)))
 """
 
 
@@ -139,8 +138,10 @@ def vector_widths(paths: int) -> dict:
     rates = {}
     for label, environment in (("widest", {}), ("llvm_default", {"FMU_HINF_VECTOR_WIDTH": "default"})):
         env = {key: value for key, value in os.environ.items() if key != "NUMBA_CPU_FEATURES"}
-        done = subprocess.run([sys.executable, "-c", VECTOR_WIDTH_RUN.replace("PATHS", str(paths))], check=True,
-                              capture_output=True, text=True, env={**env, **environment})
+        program = VECTOR_WIDTH_RUN.replace("TOOLS", repr(os.path.dirname(os.path.abspath(__file__)))).replace(
+            "PATHS", str(paths))
+        done = subprocess.run([sys.executable, "-c", program], check=True, capture_output=True, text=True,
+                              env={**env, **environment})
         rates[label] = json.loads(done.stdout.strip().splitlines()[-1])
     return rates
 
