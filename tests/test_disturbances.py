@@ -5,7 +5,7 @@ import pytest
 
 from fmu_hinf.app.scenario_files import load_scenario, scenario_from_dict, scenario_to_dict
 from fmu_hinf.core.errors import InputError
-from fmu_hinf.core.signals import parse_signal
+from fmu_hinf.core.signals import SignalStream, parse_signal
 
 TIMES = np.linspace(0.0, 2.0, 201)
 
@@ -71,6 +71,19 @@ def test_band_limited_noise_is_seeded_per_path_and_has_its_intensity():
     assert a.std() == pytest.approx(0.5, rel=0.05)
     # the correlation time is 1/(2π·bandwidth): samples 0.3 s apart are nearly independent
     assert abs(np.corrcoef(a[:-30, 0], a[30:, 0])[0, 1]) < 0.1
+
+
+def test_many_paths_of_noise_at_once_are_the_numbers_each_paths_stream_gives():
+    # the engine draws all paths together, the FMUs and the master one time at a time: same numbers, bit for bit
+    signal = parse_signal("v3", {"kind": "noise", "intensity": [0.05, 0.2], "bandwidth": [50.0, 1.0]}, 2)
+    times = np.concatenate([np.linspace(0.0, 1.0, 101), [1.004, 1.5]])  # uneven steps too
+    together = signal.noise(times, seed=9, first_path=5, paths=3)
+    assert together.shape == (3, times.size, 2)
+    for k in range(3):
+        stream = SignalStream(signal, seed=9, path=5 + k)
+        assert np.array_equal(together[k], [stream.value(t) for t in times])
+    with pytest.raises(InputError, match="not noise"):
+        parse_signal("v3", {"kind": "sine", "amplitude": 1.0, "frequency": 1.0}, 1).noise(times)
 
 
 def test_worst_case_has_no_open_loop_values():

@@ -104,7 +104,7 @@ def exogenous_inputs(scenario: Scenario, times: np.ndarray, paths: int = 1, *, s
     for name in SIGNALS:
         signal = scenario.disturbances[name]
         if signal.is_random:
-            v[name] = np.stack([signal.values(starts, seed=seed, path=first_path + p) for p in range(paths)])
+            v[name] = signal.noise(starts, seed=seed, first_path=first_path, paths=paths)
         else:
             v[name] = signal.values(starts)
     return Inputs(dW, v)

@@ -82,8 +82,33 @@ class Signal:
             return p["offset"] + np.where(phase < p["duty"], p["amplitude"], -p["amplitude"])
         if self.kind == "table":
             return np.column_stack([np.interp(times, p["times"], column) for column in p["values"].T])
-        stream = SignalStream(self, seed, path)
-        return np.array([stream.value(t) for t in times]).reshape(times.size, self.size)
+        return self.noise(times, seed=seed, first_path=path, paths=1)[0]
+
+    def noise(self, times: np.ndarray, *, seed: int = 0, first_path: int = 0, paths: int = 1) -> np.ndarray:
+        """The band-limited noise of paths ``first_path …`` at ``times``, shape (paths, len(times), size).
+
+        The numbers :class:`SignalStream` gives one time at a time, all paths stepped together.
+
+        Examples
+        --------
+        >>> signal = parse_signal("v3", {"kind": "noise", "intensity": 0.1, "bandwidth": 5.0}, 2)
+        >>> times = np.array([0.0, 0.01, 0.03])
+        >>> stream = SignalStream(signal, seed=4, path=7)
+        >>> bool((signal.noise(times, seed=4, first_path=6, paths=2)[1] == [stream.value(t) for t in times]).all())
+        True
+        """
+        if not self.is_random:
+            raise InputError("kind", f"a {self.kind!r} signal is not noise")
+        times = np.asarray(times, dtype=float)
+        purpose = DISTURBANCE[self.name]
+        normals = np.stack([path_generator(seed, purpose, first_path + k).standard_normal((times.size, self.size))
+                            for k in range(paths)])
+        values = np.empty_like(normals)
+        state = None
+        for j in range(times.size):
+            state = _noise_step(self.params, state, times[j] - times[j - 1] if j else None, normals[:, j])
+            values[:, j] = state
+        return values
 
 
 class SignalStream:
@@ -105,13 +130,9 @@ class SignalStream:
     def value(self, t: float) -> np.ndarray:
         if not self.signal.is_random:
             return self.signal.values(np.array([t]))[0]
-        p = self.signal.params
         normals = self.generator.standard_normal(self.signal.size)
-        if self.state is None:
-            self.state = p["intensity"] * normals
-        else:
-            decay = np.exp(-2 * np.pi * p["bandwidth"] * (t - self.last_time))
-            self.state = decay * self.state + p["intensity"] * np.sqrt(1 - decay ** 2) * normals
+        elapsed = None if self.state is None else t - self.last_time
+        self.state = _noise_step(self.signal.params, self.state, elapsed, normals)
         self.last_time = float(t)
         return self.state.copy()
 
@@ -124,6 +145,15 @@ class SignalStream:
             self.generator.bit_generator.state = data["generator"]
         self.state = None if data["state"] is None else np.array(data["state"], dtype=float)
         self.last_time = data["last_time"]
+
+
+def _noise_step(params: dict, state, elapsed, normals: np.ndarray) -> np.ndarray:
+    """The Ornstein–Uhlenbeck noise ``elapsed`` after ``state`` (None: the first value, drawn from the
+    stationary law), from standard ``normals``; exact for any elapsed time."""
+    if state is None:
+        return params["intensity"] * normals
+    decay = np.exp(-2 * np.pi * params["bandwidth"] * elapsed)
+    return decay * state + params["intensity"] * np.sqrt(1 - decay ** 2) * normals
 
 
 def _component_vector(field_name: str, value, size: int) -> np.ndarray:
