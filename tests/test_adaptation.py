@@ -195,6 +195,16 @@ def test_a_reference_without_noise_raises_no_alarm_while_its_model_holds():
     assert run.adaptation.alarms[0] == 0 and run.adaptation.tests[0] > 0
 
 
+def test_a_monitor_on_a_reference_of_fewer_directions_than_states_tests_every_window():
+    # example3's sine v3 drives its six-state reference along fewer than six directions, so every
+    # calibration covariance is singular; the detector still tests (and alarms), it does not stop
+    example3 = load_scenario("example3")
+    monitor = example3.replace(adaptation=dataclasses.replace(example3.adaptation, enabled=True, redesign=False))
+    run = simulate(monitor, 1)
+    assert run.adaptation.tests[0] == 19 and run.adaptation.alarms[0] > 0
+    assert np.isfinite(run.adaptation.statistic).all()
+
+
 def test_every_path_is_the_same_whatever_the_chunking(adapting):
     together = simulate(adapting, 4)
     apart = [simulate(adapting, 2, first_path=first) for first in (0, 2)]

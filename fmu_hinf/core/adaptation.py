@@ -196,12 +196,26 @@ def window_statistics(calibration: np.ndarray, window: np.ndarray, floor=0.0) ->
     """``T = Σ_window (r − r̄)' S⁻¹ (r − r̄)`` for batches: calibration (..., M, n), window (..., w, n).
 
     r̄ and S (divisor M − 1) come from the calibration residuals, S with ``floor`` (a number, or one per
-    batch entry) added on its diagonal; S⁻¹ by a solve, not an inverse.
+    batch entry) added on its diagonal; S⁻¹ by a solve, not an inverse. What is added is at least n·ε of
+    S's largest variance, the resolution of S itself: calibration residuals that span fewer than n
+    directions (a reference driven by fewer inputs than it has states, or not by noise at all) give a
+    singular S, and a floor below that resolution would vanish in the sum.
+
+    Examples
+    --------
+    >>> flat = np.zeros((20, 2)); flat[:, 0] = np.linspace(-1.0, 1.0, 20)   # no spread in the 2nd direction
+    >>> round(float(window_statistics(flat, np.array([[0.5, 0.0]]))), 3)
+    0.645
+    >>> bool(window_statistics(flat, np.array([[0.5, 1e-3]])) > 1e6)   # off the calibration's span: an alarm
+    True
     """
+    n = calibration.shape[-1]
     mean = calibration.mean(axis=-2, keepdims=True)
     deviations = calibration - mean
     covariance = np.swapaxes(deviations, -1, -2) @ deviations / (calibration.shape[-2] - 1)
-    covariance = covariance + np.asarray(floor, dtype=float)[..., None, None] * np.eye(calibration.shape[-1])
+    resolution = n * np.finfo(float).eps * np.diagonal(covariance, axis1=-2, axis2=-1).max(axis=-1)
+    added = np.maximum(np.asarray(floor, dtype=float), resolution)
+    covariance = covariance + added[..., None, None] * np.eye(n)
     centred = window - mean
     solved = np.linalg.solve(covariance, np.swapaxes(centred, -1, -2))
     return np.einsum("...wi,...iw->...", centred, solved)
