@@ -228,7 +228,7 @@ def pooled_false_alarms(scenario: Scenario, studies: list[dict]) -> dict:
             "interval": null_rate_interval(scenario.n, _monitoring(scenario).adapting, tests)}
 
 
-def null_rate_interval(n: int, options, tests: np.ndarray, *, simulated_paths: int = 100_000,
+def null_rate_interval(n: int, options, tests: np.ndarray, *, simulated_paths: int | None = None,
                        replications: int = 4000, seed: int = 20251215) -> list[float]:
     """The central 95 % of the pooled false-alarm rate when the model is right, for paths that test
     ``tests[p]`` windows each against one calibration.
@@ -237,6 +237,9 @@ def null_rate_interval(n: int, options, tests: np.ndarray, *, simulated_paths: i
     of alarms of a path that tests t windows has one law, since the detector's statistic is pivotal: it is
     simulated once with standard normals (``simulated_paths`` paths per distinct t, kept for the process),
     and the pooled rate's law follows by drawing every path's count from it, ``replications`` times.
+    The simulated law's own mean is uncertain by its standard deviation over √simulated_paths, which the
+    drawn interval does not include; so the default, at least 100 000 and ten times the paths pooled, keeps
+    that below a third of the interval's spread (a tenth of its variance).
 
     Examples
     --------
@@ -247,6 +250,8 @@ def null_rate_interval(n: int, options, tests: np.ndarray, *, simulated_paths: i
     (True, True)
     """
     tests = np.asarray(tests, dtype=int)
+    if simulated_paths is None:
+        simulated_paths = max(100_000, 10 * int((tests > 0).sum()))
     generator = np.random.Generator(np.random.PCG64(seed))
     totals = np.zeros(replications)
     for count in np.unique(tests[tests > 0]):
