@@ -226,6 +226,22 @@ def test_the_false_alarm_rate_is_the_one_asked_for():
     assert result["tests"] == 300 * 19  # (5 s − 20 calibration samples of 0.05 s) / windows of 4
 
 
+def test_a_runs_interval_holds_nineteen_runs_in_twenty_of_a_correct_detector():
+    # 400 runs of 300 paths whose residuals are exactly the model's (independent standard normals):
+    # each run's rate falls outside null_rate_interval as often as a 95 % interval allows
+    from fmu_hinf.analysis.adaptation import null_rate_interval
+    options = AdaptationOptions(enabled=True).resolved(1, 21, 0.05, 0.01)
+    calibration, window, tests, paths, runs = options.calibration, options.window, 19, 300, 400
+    low, high = null_rate_interval(1, options, np.full(paths, tests))
+    threshold = detection_threshold(1, calibration, window, options.false_alarm)
+    draws = np.random.default_rng(2026).standard_normal((runs, paths, calibration + tests * window, 1))
+    alarms = sum((window_statistics(draws[:, :, :calibration], draws[:, :, start:start + window]) > threshold)
+                 .sum(axis=1) for start in range(calibration, calibration + tests * window, window))
+    rates = alarms / (paths * tests)
+    outside = int(((rates < low) | (rates > high)).sum())
+    assert 8 <= outside <= 34  # binomial(400, 0.05): 20 ± 4.4; the binomial interval leaves 83 of these outside
+
+
 def test_pooled_false_alarm_studies_count_every_path_and_narrow_the_interval():
     from fmu_hinf.analysis.adaptation import pooled_false_alarms
     noisy = noisy_reference(load_scenario("example1"))
