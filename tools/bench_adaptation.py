@@ -1,7 +1,7 @@
 """Adaptation study: tracking after a reference change with and without adaptation and with an oracle;
 detection delays; the bumps of u; false alarms when nothing changes.
 
-    python tools/bench_adaptation.py [--paths 1000] [--paths-example5 100] [--seeds 20]
+    python tools/bench_adaptation.py [--paths 1000] [--paths-example5 100] [--seeds 200]
                                      [--only changes|false-alarms] [--bandwidth 50] [--json]
 
 For each built-in scenario whose reference changes (example4, …), the same paths (the same Brownian
@@ -10,7 +10,7 @@ oracle told each change that switches at its time to the design for the true new
 whose reference never changes, the adapting controller's false alarms are counted with the reference
 disturbance v3 replaced by band-limited noise (0.05, 50 Hz): with their deterministic v3 every path
 sees the same reference, and a rate over paths would mean nothing (docs/adaptation.md); each example
-runs with seeds 1 … 20, and the runs are also pooled. example5 runs 100 paths: each of its paths
+runs with seeds 1 … 200, and the runs are also pooled. example5 runs 100 paths: each of its paths
 re-designs five to six times, and the Theorem 3 (effort) design takes a second or more on its
 circling references (about half an hour for the three runs). Nothing here is asserted; the tables in
 docs/adaptation.md come from this script.
@@ -32,10 +32,16 @@ from fmu_hinf.core.signals import parse_signal
 from fmu_hinf.core.threads import single_threaded
 
 NOISE = {"kind": "noise", "intensity": 0.05, "bandwidth": 50.0}
-SEEDS = 20
+SEEDS = 200
 """The false-alarm study runs each example with seeds 1 … SEEDS. A 95 % interval misses one run in twenty
 even when the detector's rate is exactly right, so one run per example cannot tell a biased detector from
-an unlucky seed; twenty runs, and their pooled rate against the pooled interval, can."""
+an unlucky seed, and twenty cannot tell a detector whose runs scatter too much from twenty unlucky ones
+(twenty seeds once left 15 of example2's runs inside; seeds beyond them did not repeat it); two hundred
+runs, their count inside and their pooled rate against the pooled interval, can."""
+
+
+LISTED_SEEDS = 20
+"""Up to this many runs per example the tables list every run's rate; with more, the runs outside."""
 
 
 def with_noisy_reference(scenario, bandwidth: float = NOISE["bandwidth"]):
@@ -145,9 +151,15 @@ def print_false_alarms(data: dict) -> None:
     print()
     for pooled in data["pooled"]:
         runs = [row for row in data["false_alarms"] if row["scenario"] == pooled["scenario"]]
-        print(f"* {pooled['scenario']}, by seed: " + ", ".join(
-            f"{row['rate']:.4f}" + ("" if row["interval"][0] <= row["rate"] <= row["interval"][1] else " (outside)")
-            for row in runs) + f"; {runs[0]['tests']} windows per run, {sum(r['seconds'] for r in runs):.0f} s")
+        outside = lambda row: not row["interval"][0] <= row["rate"] <= row["interval"][1]  # noqa: E731
+        if len(runs) <= LISTED_SEEDS:
+            listed = "by seed: " + ", ".join(f"{row['rate']:.4f}" + (" (outside)" if outside(row) else "")
+                                             for row in runs)
+        else:
+            listed = "outside: " + (", ".join(f"seed {row['seed']} {row['rate']:.4f}" for row in runs if outside(row))
+                                    or "none")
+        print(f"* {pooled['scenario']}, {listed}; {runs[0]['tests']} windows per run, "
+              f"{sum(r['seconds'] for r in runs):.0f} s")
     inside = sum(pooled["inside"] for pooled in data["pooled"])
     total = sum(pooled["runs"] for pooled in data["pooled"])
     print(f"\n{inside} of {total} runs inside their 95 % interval (a detector with exactly the asked rate: "
