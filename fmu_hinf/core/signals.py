@@ -98,7 +98,7 @@ class Signal:
         True
         """
         if not self.is_random:
-            raise InputError("kind", f"a {self.kind!r} signal is not noise")
+            raise InputError(f"disturbances.{self.name}.kind", f"a {self.kind!r} signal is not noise")
         times = np.asarray(times, dtype=float)
         purpose = DISTURBANCE[self.name]
         normals = np.stack([path_generator(seed, purpose, first_path + k).standard_normal((times.size, self.size))
