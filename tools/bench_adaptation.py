@@ -83,13 +83,18 @@ def measure(paths: int, fewer: dict, seeds: int = SEEDS, only: str | None = None
 
 def pool(scenario, runs: list[dict]) -> dict:
     """All the runs of one example as one study: the pooled rate against the law of the pooled rate."""
-    inside = sum(run["interval"][0] <= run["rate"] <= run["interval"][1] for run in runs)
+    inside = sum(map(_inside, runs))
     pooled = pooled_false_alarms(scenario, runs)
     return {"scenario": scenario.name, "runs": len(runs), "inside": inside,
             # how often a detector whose rate is exactly right leaves this many runs or more outside
             "p_outside": float(scipy.stats.binom.sf(len(runs) - inside - 1, len(runs), 0.05)),
             "rate": pooled["rate"], "interval": pooled["interval"],
             "lowest": min(run["rate"] for run in runs), "highest": max(run["rate"] for run in runs)}
+
+
+def _inside(run: dict) -> bool:
+    """Whether a false-alarm run's rate lies in its own 95 % interval."""
+    return run["interval"][0] <= run["rate"] <= run["interval"][1]
 
 
 def _paths(study: dict) -> str:
@@ -131,35 +136,31 @@ def print_changes(data: dict) -> None:
               f"{transient.get('median', float('nan')):.3g} | {study['seconds']:.0f} s |")
 
 
-
 def print_false_alarms(data: dict) -> None:
     print(f"False alarms with no change, {data['paths']} paths per run over [tN, Tf], seeds 1–{data['seeds']}, "
           f"v3 = band-limited noise ({NOISE['intensity']:g}, {data['bandwidth']:g} Hz): every window after the "
-          "calibration tested against the tN model "
-          "(redesign = false)")
+          "calibration tested against the tN model (redesign = false)")
     print()
     print("| scenario | asked per window | seed 1 (the scenario's own) | its 95 % interval | runs inside their "
           "interval | P(this many outside) | lowest, highest run | pooled over all runs | pooled 95 % interval |")
     print("|---|---|---|---|---|---|---|---|---|")
+    runs_of = {pooled["scenario"]: [row for row in data["false_alarms"] if row["scenario"] == pooled["scenario"]]
+               for pooled in data["pooled"]}
     for pooled in data["pooled"]:
-        runs = [row for row in data["false_alarms"] if row["scenario"] == pooled["scenario"]]
-        own = next(row for row in runs if row["seed"] == 1)
+        own = next(row for row in runs_of[pooled["scenario"]] if row["seed"] == 1)
         low, high = pooled["interval"]
         print(f"| {pooled['scenario']} | {own['asked']:g} | {own['rate']:.4f} | [{own['interval'][0]:.4f}, "
               f"{own['interval'][1]:.4f}] | {pooled['inside']} of {pooled['runs']} | {pooled['p_outside']:.2g} | "
               f"{pooled['lowest']:.4f}, {pooled['highest']:.4f} | {pooled['rate']:.5f} | [{low:.5f}, {high:.5f}] |")
     print()
-    for pooled in data["pooled"]:
-        runs = [row for row in data["false_alarms"] if row["scenario"] == pooled["scenario"]]
-        outside = lambda row: not row["interval"][0] <= row["rate"] <= row["interval"][1]  # noqa: E731
+    for scenario, runs in runs_of.items():
         if len(runs) <= LISTED_SEEDS:
-            listed = "by seed: " + ", ".join(f"{row['rate']:.4f}" + (" (outside)" if outside(row) else "")
+            listed = "by seed: " + ", ".join(f"{row['rate']:.4f}" + ("" if _inside(row) else " (outside)")
                                              for row in runs)
         else:
-            listed = "outside: " + (", ".join(f"seed {row['seed']} {row['rate']:.4f}" for row in runs if outside(row))
-                                    or "none")
-        print(f"* {pooled['scenario']}, {listed}; {runs[0]['tests']} windows per run, "
-              f"{sum(r['seconds'] for r in runs):.0f} s")
+            listed = "outside: " + (", ".join(f"seed {row['seed']} {row['rate']:.4f}" for row in runs
+                                              if not _inside(row)) or "none")
+        print(f"* {scenario}, {listed}; {runs[0]['tests']} windows per run, {sum(r['seconds'] for r in runs):.0f} s")
     inside = sum(pooled["inside"] for pooled in data["pooled"])
     total = sum(pooled["runs"] for pooled in data["pooled"])
     print(f"\n{inside} of {total} runs inside their 95 % interval (a detector with exactly the asked rate: "
