@@ -1,4 +1,4 @@
-"""The native FMUs' shared C numerics (fmus/common), compiled once into a library the tests call via ctypes.
+"""The native FMUs' shared C numerics (fmus/numerics), compiled once into a library the tests call via ctypes.
 
 The FMUs compile the same files; here they are built without hidden visibility so that every routine
 can be called, together with tests/native/harness.c (loops that would cost one ctypes call per element).
@@ -60,7 +60,7 @@ class Numerics:
     def __init__(self, folder: Path):
         folder.mkdir(parents=True, exist_ok=True)
         for name in SOURCES + HEADERS:
-            shutil.copyfile(native.sources_folder() / name, folder / name)
+            shutil.copyfile(native.numerics_folder() / name, folder / name)
         (folder / "ziggurat.h").write_text(native.ziggurat_header(), encoding="utf-8")
         (folder / "options.h").write_text(native.options_header(), encoding="utf-8")
         shutil.copyfile(HARNESS, folder / HARNESS.name)

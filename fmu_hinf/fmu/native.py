@@ -1,7 +1,8 @@
 """Native FMUs: FMI 2.0 and FMI 3.0 co-simulation FMUs in C, with no Python where they run.
 
-Each FMU is one model file (``fmus/<Model>/model.c`` and its ``model.h``), the shared FMI plumbing and
-numerics (``fmus/common/``), and three files generated here from the FMU's interface table and the
+Each FMU is one model file (``fmus/<Model>/model.c`` and its ``model.h``), the FMI plumbing every unit
+shares (``fmus/fmi/``: the two APIs and the instance's state machine), the numerics library it needs
+(``fmus/numerics/``: no FMI types, callable on its own), and three files generated here from the FMU's interface table and the
 scenario: ``config.h`` (dimensions, variable offsets), ``variables.c`` (the variable table and the
 start values) and, for the ExogenousSource, ``resources.c`` (the disturbance signals). The FMU carries
 all of them under ``sources/`` (with ``buildDescription.xml`` for FMI 3.0) so that any tool can compile it
@@ -41,14 +42,17 @@ STATE_LIMIT = 20
 """The largest plant state dimension n the native FMUs take (the controller's augmented system is 2n)."""
 
 FMI_VERSIONS = (2, 3)
-COMMON_SOURCES = {
+NUMERICS_SOURCES = {
     "plant": (),
     "reference": ("linalg.c", "timegrid.c"),
     "exogenous": ("timegrid.c", "streams.c", "signals.c"),
     "controller": ("linalg.c", "riccati.c", "synthesis.c", "timegrid.c"),
 }
-"""The shared C sources each model needs beyond the FMI plumbing."""
-COMMON_HEADERS = ("instance.h", "linalg.h", "riccati.h", "synthesis.h", "timegrid.h", "streams.h", "signals.h")
+"""The C sources of ``fmus/numerics`` each model needs."""
+NUMERICS_HEADERS = ("linalg.h", "riccati.h", "synthesis.h", "timegrid.h", "streams.h", "signals.h")
+PLUMBING_SOURCES = {2: ("fmi2.c", "instance.c"), 3: ("fmi3.c", "instance.c")}
+"""The C sources of ``fmus/fmi`` an FMU of each FMI version compiles."""
+PLUMBING_HEADERS = ("instance.h",)
 FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
                3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
 PLATFORM_FOLDER = {2: "linux64", 3: "x86_64-linux"}
@@ -62,9 +66,20 @@ LOG_CATEGORIES = (("logStatusWarning", "Log messages with status Warning."),
                   ("logStatusError", "Log messages with status Error."), ("logAll", "Log all messages."))
 
 
-def sources_folder() -> Path:
-    """``fmus/common``: the plumbing and numerics every native FMU shares."""
-    return fmus_source_folder() / "common"
+def plumbing_folder() -> Path:
+    """``fmus/fmi``: the FMI 2.0 and 3.0 APIs and the instance every native FMU shares."""
+    return fmus_source_folder() / "fmi"
+
+
+def numerics_folder() -> Path:
+    """``fmus/numerics``: the C twin of the package's numerics, a library with no FMI in it."""
+    return fmus_source_folder() / "numerics"
+
+
+def shared_sources(role: str, fmi: int) -> list[Path]:
+    """The files of ``fmus/fmi`` and ``fmus/numerics`` one native FMU carries (sources and headers)."""
+    plumbing = [plumbing_folder() / name for name in (*PLUMBING_SOURCES[fmi], *PLUMBING_HEADERS)]
+    return plumbing + [numerics_folder() / name for name in (*NUMERICS_SOURCES[role], *NUMERICS_HEADERS)]
 
 
 def fmi_headers_folder() -> Path:
@@ -329,7 +344,7 @@ def build_description(identifier: str, sources: list[str]) -> bytes:
 def source_files(role: str, fmi: int) -> list[str]:
     """The C files of one FMU, in the order they are compiled (generated ones included)."""
     generated = ["variables.c"] + (["resources.c"] if role == "exogenous" else [])
-    return ["model.c", f"fmi{fmi}.c", "instance.c", *COMMON_SOURCES[role], *generated]
+    return ["model.c", *PLUMBING_SOURCES[fmi], *NUMERICS_SOURCES[role], *generated]
 
 
 def check_supported(scenario) -> None:
@@ -354,8 +369,8 @@ def write_sources(role: str, scenario, fmi: int, folder: Path, token: str) -> li
     folder.mkdir(parents=True, exist_ok=True)
     for name in ("model.c", "model.h"):
         shutil.copyfile(model_folder / name, folder / name)
-    for name in {*COMMON_SOURCES[role], f"fmi{fmi}.c", "instance.c", *COMMON_HEADERS}:
-        shutil.copyfile(sources_folder() / name, folder / name)
+    for path in shared_sources(role, fmi):
+        shutil.copyfile(path, folder / path.name)
     for name in FMI_HEADERS[fmi]:
         shutil.copyfile(fmi_headers_folder() / name, folder / name)
     (folder / "config.h").write_text(config_header(interface, sizes, slots, token), encoding="utf-8")
@@ -457,7 +472,7 @@ def native_digest(role: str, config: dict, fmi: int) -> str:
     folder = fmus_source_folder()
     interface = INTERFACES[role]
     files = [folder / interface.model_identifier / name for name in ("model.c", "model.h")]
-    files += [sources_folder() / name for name in {*COMMON_SOURCES[role], f"fmi{fmi}.c", "instance.c", *COMMON_HEADERS}]
+    files += shared_sources(role, fmi)
     generated = options_header() + (ziggurat_header() if role == "exogenous" else "")
     return digest(files, folder, Path(__file__).read_text(encoding="utf-8"), generated,
                   json.dumps(config, sort_keys=True), f"fmi{fmi}", " ".join(COMPILER_FLAGS))
