@@ -1,13 +1,18 @@
 """The build: an FMU carries exactly the import closure of its slave, and only that decides whether it is current."""
 
+import json
 import shutil
 import stat
+import subprocess
+import sys
+import textwrap
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from fmu_hinf import load_scenario
 from fmu_hinf.core.errors import BuildError
 from fmu_hinf.fmu import build
 from fmu_hinf.fmu.bundle import PACKAGE_ROOT, closure_files, digest, import_closure
@@ -103,3 +108,59 @@ def test_a_current_build_is_reused_and_a_damaged_file_is_rebuilt(scenarios, tmp_
     assert zipfile.ZipFile(again["plant"]).testzip() is None
     other = scenario.replace(plant=type(scenario.plant)(**{**scenario.plant.__dict__, "x0": np.array([2.0])}))
     assert build.current_fmus(other, tmp_path) is None  # another start value: not current
+
+
+@pytest.mark.slow
+def test_building_after_a_cosimulation_of_reused_fmus_writes_fmus_that_load(tmp_path):
+    # a fresh process, as `fmu-hinf regress` after `fmu-hinf run example1`: the reused example1 FMUs import the
+    # pythonfmu embedded in their resources (from an extraction folder deleted afterwards) before any build does
+    build.build_fmus(load_scenario("example1"), tmp_path / "example1")
+    program = textwrap.dedent(f"""
+        import json, sys, zipfile
+        from fmu_hinf import load_scenario
+        from fmu_hinf.cosim.master import run_cosimulation
+        from fmu_hinf.fmu import build
+        first = build.ensure_fmus(load_scenario("example1"), {str(tmp_path / "example1")!r})
+        run_cosimulation(load_scenario("example1"), first)
+        second = build.build_fmus(load_scenario("example2"), {str(tmp_path / "example2")!r})
+        print(json.dumps({{"problems": build.load_problems(list(second.paths.values())),
+                          "names": zipfile.ZipFile(second["plant"]).namelist()}}))
+    """)
+    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]
+    outcome = json.loads(result.stdout.splitlines()[-1])
+    assert outcome["problems"] == []
+    assert "binaries/linux64/StochasticPlant.pythonfmu.so" in outcome["names"]
+    assert "resources/pythonfmu/fmi2slave.py" in outcome["names"]
+
+
+@pytest.mark.slow
+def test_a_cached_fmu_without_its_binary_or_runtime_or_never_checked_is_stale(scenarios, tmp_path):
+    scenario = scenarios["example1"]
+    fmus = build.build_fmus(scenario, tmp_path)
+    manifest_path = tmp_path / build.MANIFEST
+    manifest = json.loads(manifest_path.read_text())
+    # what the builder wrote from a deleted pythonfmu: no runtime, no inner binary, and a manifest that matches
+    plant = fmus["plant"]
+    with zipfile.ZipFile(plant) as archive:
+        kept = {name: archive.read(name) for name in archive.namelist()
+                if not name.startswith("resources/pythonfmu/") and not name.endswith(".pythonfmu.so")}
+    with zipfile.ZipFile(plant, "w") as archive:
+        for name, data in kept.items():
+            archive.writestr(name, data)
+    manifest["fmus"]["plant"]["sha256"] = build.file_hash(plant)
+    manifest_path.write_text(json.dumps(manifest))
+    assert build.content_problems(plant, "StochasticPlant", "python") == [
+        "StochasticPlant.fmu lacks resources/pythonfmu/__init__.py",
+        "StochasticPlant.fmu lacks resources/pythonfmu/fmi2slave.py",
+        "StochasticPlant.fmu lacks binaries/linux64/StochasticPlant.pythonfmu.so"]
+    assert build.load_problems([plant])[0].startswith(f"{plant}: cannot load")
+    assert build.current_fmus(scenario, tmp_path) is None
+    rebuilt = build.ensure_fmus(scenario, tmp_path)
+    assert build.content_problems(rebuilt["plant"], "StochasticPlant", "python") == []
+    # a manifest from before the checks (no "checked") or from a build that skipped them is not reused either
+    manifest = json.loads(manifest_path.read_text())
+    for checked in (None, False):
+        manifest.pop("checked") if checked is None else manifest.update(checked=checked)
+        manifest_path.write_text(json.dumps(manifest))
+        assert build.current_fmus(scenario, tmp_path) is None

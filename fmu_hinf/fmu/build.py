@@ -15,14 +15,19 @@ Each FMU carries
   logs; libpython promoted to global scope in hosts without Python), in front
   of pythonfmu's own binary. ``plain=True`` keeps pythonfmu's binary alone.
 
-A build writes into a temporary folder, validates every FMU there, and only
-then moves the files into place and writes the manifest, which records each
-file's hash: an interrupted build leaves the previous FMUs or none, never a mix.
+A build writes into a temporary folder, validates every FMU there, checks that
+each carries its binary (and, for a Python-source FMU, its runtime) and loads
+in a process of its own, and only then moves the files into place and writes
+the manifest, which records each file's hash: an interrupted build leaves the
+previous FMUs or none, never a mix. FMUs are reused only while the manifest
+says they passed these checks, their hashes match and their contents are whole.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
+import importlib.util
 import json
 import os
 import re
@@ -32,6 +37,7 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import zipfile
 from pathlib import Path
 
 from ..core.errors import BuildError
@@ -39,8 +45,10 @@ from ..core.scenario import Scenario
 from .archive import rewrite_archive
 from .bundle import PACKAGE, PACKAGE_ROOT, closure_files, digest, fmus_source_folder
 from .interface import CONFIG_FILE, INTERFACES, BuiltFmus, dimensions
+from .native import FMI_VERSIONS, PLATFORM_FOLDER, build_native_fmu, native_digest
 
 SHIM_SOURCE = Path(__file__).resolve().parent / "fmi_shim.c"
+LOAD_CHECK = Path(__file__).resolve().parent / "loadcheck.py"
 DEFAULT_FOLDER = Path("fmu-build")
 """Where ``fmu-hinf build`` writes by default (git-ignored)."""
 MANIFEST = "build.json"
@@ -170,6 +178,37 @@ def validate(fmu: Path) -> list[str]:
     return list(validate_fmu(str(fmu)))
 
 
+def content_problems(fmu: Path, identifier: str, variant: str) -> list[str]:
+    """What an FMU lacks of what it needs to run here: its binary and, for a Python-source FMU, its runtime
+    (pythonfmu's binary and package, the slave module it names, the configuration)."""
+    try:
+        with zipfile.ZipFile(fmu) as archive:
+            names = set(archive.namelist())
+            module = (archive.read("resources/slavemodule.txt").decode().strip()
+                      if "resources/slavemodule.txt" in names else None)
+    except (OSError, zipfile.BadZipFile) as error:
+        return [f"{fmu.name} is not a readable FMU archive: {error}"]
+    binaries = f"binaries/{PLATFORM_FOLDER[3 if variant == 'native-fmi3' else 2]}"
+    needed = ["modelDescription.xml", f"{binaries}/{identifier}.so"]
+    if variant.startswith("python"):
+        needed += ["resources/slavemodule.txt", "resources/pythonfmu/__init__.py", "resources/pythonfmu/fmi2slave.py",
+                   f"resources/{CONFIG_FILE}"] + ([f"resources/{module}.py"] if module else [])
+        if variant == "python":
+            needed.append(f"{binaries}/{identifier}.pythonfmu.so")
+    else:
+        needed.append("sources/model.c")
+    return [f"{fmu.name} lacks {name}" for name in needed if name not in names]
+
+
+def load_problems(paths: list[Path]) -> list[str]:
+    """The FMUs that do not load and instantiate in a process of their own (``loadcheck.py``), with why."""
+    result = subprocess.run([sys.executable, str(LOAD_CHECK), *map(str, paths)], capture_output=True, text=True)
+    problems = [line.replace("\t", ": ", 1) for line in result.stdout.splitlines() if line.strip()]
+    if result.returncode != 0 and not problems:
+        problems.append(f"the load check ended with status {result.returncode}: {result.stderr.strip()[-500:]}")
+    return problems
+
+
 def file_hash(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -177,7 +216,6 @@ def file_hash(path: Path) -> str:
 def variant_name(*, native: bool = False, fmi: int = 2, plain: bool = False) -> str:
     """``python``, ``python-plain``, ``native-fmi2`` or ``native-fmi3``: which kind of FMUs a build makes."""
     if native:
-        from .native import FMI_VERSIONS
         if plain:
             raise BuildError("plain: --plain keeps pythonfmu's binary alone; it does not apply to native FMUs")
         if fmi not in FMI_VERSIONS:
@@ -208,13 +246,39 @@ def _check_owner(folder: Path, scenario: Scenario) -> None:
 
 def _digest(role: str, config: dict, variant: str) -> str:
     if variant.startswith("native"):
-        from .native import native_digest
         return native_digest(role, config, int(variant[-1]))
     return slave_digest(role, config, variant == "python-plain")
 
 
-def _python_fmu(role: str, config: dict, digest: str, work: Path, plain: bool, link_python: bool) -> Path:
+def installed_pythonfmu():
+    """The installed pythonfmu's builder, whatever ``pythonfmu`` this process imported before.
+
+    A Python-source FMU co-simulated in this process imports the pythonfmu embedded in its resources, from an
+    extraction folder that its host deletes afterwards; pythonfmu's builder copies its runtime and binary from
+    beside its own module, so building from that copy writes FMUs with neither. The modules of any other copy
+    are dropped (slaves already running keep the classes they hold) and the installed package is imported.
+    """
+    try:
+        installed = Path(importlib.metadata.distribution("pythonfmu").locate_file("pythonfmu")).resolve()
+    except importlib.metadata.PackageNotFoundError:
+        raise BuildError("pythonfmu is not installed; the Python-source FMUs need pythonfmu 0.7.0") from None
+    if not (installed / "resources" / "binaries").is_dir():
+        raise BuildError(f"pythonfmu: the installed package at {installed} has no binaries (resources/binaries)")
+    loaded = sys.modules.get("pythonfmu")
+    if loaded is None or Path(getattr(loaded, "__file__", "") or "").resolve().parent != installed:
+        for name in [name for name in sys.modules if name == "pythonfmu" or name.startswith("pythonfmu.")]:
+            del sys.modules[name]
+        spec = importlib.util.spec_from_file_location("pythonfmu", installed / "__init__.py",
+                                                      submodule_search_locations=[str(installed)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["pythonfmu"] = module
+        spec.loader.exec_module(module)
     from pythonfmu.builder import FmuBuilder
+    return FmuBuilder
+
+
+def _python_fmu(role: str, config: dict, digest: str, work: Path, plain: bool, link_python: bool) -> Path:
+    FmuBuilder = installed_pythonfmu()  # noqa: N806 - pythonfmu's class
 
     identifier = INTERFACES[role].model_identifier
     # one bundle per FMU: a module another FMU imported first would point into that FMU's extraction folder,
@@ -291,15 +355,18 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
         built = {}
         for role, interface in INTERFACES.items():
             if native:
-                from .native import build_native_fmu
                 path = build_native_fmu(role, scenario, fmi, work, digests[role], configs[role]["description"])
             else:
                 path = _python_fmu(role, configs[role], digests[role], work, plain, link_python)
+            problems = content_problems(path, interface.model_identifier, variant)
             if check:
-                problems = validate(path)
-                if problems:
-                    raise BuildError(f"{interface.model_identifier}.fmu does not validate:\n  " + "\n  ".join(problems))
+                problems += validate(path)
+            if problems:
+                raise BuildError(f"{interface.model_identifier}.fmu is not usable:\n  " + "\n  ".join(problems))
             built[role] = path
+        problems = load_problems(list(built.values())) if check else []
+        if problems:
+            raise BuildError("the built FMUs do not load:\n  " + "\n  ".join(problems))
         paths = {}
         for role, path in built.items():
             target = folder / f"{INTERFACES[role].model_identifier}.fmu"
@@ -307,7 +374,7 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
             shutil.copyfile(path, staged)
             os.replace(staged, target)
             paths[role] = target
-    manifest = {"scenario": scenario.name, "source": scenario.source, "variant": variant, "fmus": {
+    manifest = {"scenario": scenario.name, "source": scenario.source, "variant": variant, "checked": check, "fmus": {
         role: {"file": path.name, "digest": digests[role], "sha256": file_hash(path)} for role, path in paths.items()}}
     staged = folder / f"{MANIFEST}.part"
     staged.write_text(json.dumps(manifest, indent=2), encoding="utf-8")
@@ -318,13 +385,14 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
 def current_fmus(scenario: Scenario, folder, *, native: bool = False, fmi: int = 2,
                  plain: bool = False) -> BuiltFmus | None:
     """The FMUs in ``folder`` when the manifest says they are this scenario's, of this variant, built from today's
-    sources, and every file still has the hash the manifest recorded; None otherwise."""
+    sources and checked (they validated and loaded), and every file still has the hash the manifest recorded and
+    its binary and runtime; None otherwise."""
     variant = variant_name(native=native, fmi=fmi, plain=plain)
     folder = Path(folder)
     try:
         manifest = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
         entries = {role: manifest["fmus"][role] for role in INTERFACES}
-        if manifest.get("variant") != variant:
+        if manifest.get("variant") != variant or manifest.get("checked") is not True:
             return None
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -332,7 +400,8 @@ def current_fmus(scenario: Scenario, folder, *, native: bool = False, fmi: int =
     for role, entry in entries.items():
         path = folder / entry.get("file", "")
         if (entry.get("digest") != _digest(role, configs[role], variant) or not path.is_file()
-                or entry.get("sha256") != file_hash(path)):
+                or entry.get("sha256") != file_hash(path)
+                or content_problems(path, INTERFACES[role].model_identifier, variant)):
             return None
     return BuiltFmus(scenario.name, folder, {role: folder / entry["file"] for role, entry in entries.items()}, variant)
 
