@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -140,6 +141,38 @@ def test_a_bad_output_path_is_refused_before_the_work_starts(tmp_path, arguments
     assert done.returncode in (1, 2) and "a-file is a file, not a folder" in done.stderr
     assert "Traceback" not in done.stderr and not (tmp_path / "fmu-build").exists()
     assert time.perf_counter() - started < 60  # refused up front, not after a co-simulation
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["-o", "a-folder"], "output: a-folder is a folder; give the name of the .ssp file to write in it"),
+    (["-o", "a-file/loop.ssp"], "output: a-file is a file, not a folder"),
+    (["--native", "--fmi", "3", "-o", "loop.ssp"], "fmi: SSP 1.0 connects FMI 2.0 FMUs")])
+def test_export_ssp_refuses_a_path_it_cannot_write_or_fmi3_before_the_work(tmp_path, arguments, message):
+    (tmp_path / "a-folder").mkdir()
+    (tmp_path / "a-file").write_text("")
+    done = subprocess.run(CLI + ["export-ssp", "example1", *arguments], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2 and done.stderr.startswith(f"fmu-hinf: error: {message}"), done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "fmu-build").exists()
+
+
+def test_export_ssp_help_says_which_fmi_version_an_ssp_carries():
+    done = subprocess.run(CLI + ["export-ssp", "--help"], capture_output=True, text=True, check=True)
+    assert "--fmi" in done.stdout and "SSP 1.0 connects FMI 2.0" in " ".join(done.stdout.split())
+
+
+@pytest.mark.slow
+def test_export_ssp_into_a_folder_that_does_not_exist_creates_it(tmp_path):
+    done = subprocess.run(CLI + ["export-ssp", "example1", "--native", "-o", "new/deeper/loop.ssp"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    with zipfile.ZipFile(tmp_path / "new" / "deeper" / "loop.ssp") as archive:
+        entries = archive.infolist()
+    assert [entry.filename for entry in entries][0] == "SystemStructure.ssd"
+    # every entry, the .ssd and .ssv files included, readable by all and dated as the FMUs' entries are
+    assert {(entry.external_attr >> 16) & 0o777 for entry in entries} == {0o644}
+    assert {entry.date_time for entry in entries} == {(2020, 1, 1, 0, 0, 0)}
+    assert not list((tmp_path / "new" / "deeper").glob("*.part"))
 
 
 def test_the_csv_writes_each_number_in_its_shortest_round_trip_form(scenarios, tmp_path):

@@ -211,16 +211,18 @@ def _run(args) -> int:
 
 def _export_ssp(args) -> int:
     from ..fmu.build import ensure_fmus
-    from ..interop.ssp import export_ssp
+    from ..interop.ssp import check_fmi_version, export_ssp, ssp_target
 
     scenario = load_scenario(args.scenario)
+    check_fmi_version(args.fmi)
+    target = ssp_target(args.output)  # before the work
     connect = {}
     for item in args.connect or []:
         ours, _, theirs = item.partition("=")
         if not ours or not theirs:
             raise InputError("connect", f"expected CONNECTOR=NAME (such as x[1]=position), got {item!r}")
         connect[ours.strip()] = theirs.strip()
-    path = export_ssp(scenario, args.output, ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi),
+    path = export_ssp(scenario, target, ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi),
                       plant=args.plant, connect=connect)
     print(path)
     return 0
@@ -299,11 +301,11 @@ def _add_adapt_option(parser: argparse.ArgumentParser) -> None:
                              "(the scenario's [adaptation] options; see docs/adaptation.md)")
 
 
-def _add_variant_options(parser: argparse.ArgumentParser, *, fmi3: bool = True) -> None:
+def _add_variant_options(parser: argparse.ArgumentParser, fmi_help: str = "FMI version of the native FMUs "
+                                                                           "(default 2)") -> None:
     parser.add_argument("--native", action="store_true",
                         help="native C FMUs, which run with no Python where they are loaded (default: Python-source)")
-    parser.add_argument("--fmi", type=int, choices=(2, 3) if fmi3 else (2,), default=2,
-                        help="FMI version of the native FMUs (default 2)" if fmi3 else argparse.SUPPRESS)
+    parser.add_argument("--fmi", type=int, choices=(2, 3), default=2, help=fmi_help)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -349,9 +351,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     ssp = commands.add_parser("export-ssp", help="the scenario's four FMUs as one SSP 1.0 package")
     ssp.add_argument("scenario", help="built-in name or a TOML file")
-    ssp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
+    ssp.add_argument("-o", "--output", required=True,
+                     help="the .ssp file to write (its folder is created when it does not exist)")
     ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: as for build)")
-    _add_variant_options(ssp, fmi3=False)
+    _add_variant_options(ssp, "FMI version of the FMUs: 2 (SSP 1.0 connects FMI 2.0 units, so an SSP carries "
+                              "FMI 2.0 FMUs; load FMI 3.0 ones into your tool one by one)")
     ssp.add_argument("--plant", help="your own FMI 2.0 plant FMU, driven by the controller in place of the "
                                      "scenario's StochasticPlant")
     ssp.add_argument("--connect", action="append", metavar="CONNECTOR=NAME",

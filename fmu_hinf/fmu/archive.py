@@ -23,7 +23,12 @@ FILE_MODE = 0o644
 """Permissions of every file inside a built FMU: readable by every user that extracts it."""
 
 
-def _entry(name: str, date_time=(2020, 1, 1, 0, 0, 0)) -> zipfile.ZipInfo:
+FIXED_DATE = (2020, 1, 1, 0, 0, 0)
+"""The date of every entry an archive of ours writes anew: the same inputs give the same bytes."""
+
+
+def archive_entry(name: str, date_time=FIXED_DATE) -> zipfile.ZipInfo:
+    """The entry of one file (or, ending in ``/``, a folder) in an archive: deflated, ``FILE_MODE``, a fixed date."""
     info = zipfile.ZipInfo(name, date_time)
     info.compress_type = zipfile.ZIP_DEFLATED
     info.external_attr = (0o40755 if name.endswith("/") else 0o100000 | FILE_MODE) << 16
@@ -36,10 +41,10 @@ def rewrite_archive(fmu: Path, renames: dict | None = None, additions: dict | No
     rewritten = fmu.with_suffix(".rewrite")
     with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as target:
         for item in source.infolist():
-            target.writestr(_entry(renames.get(item.filename, item.filename), item.date_time),
+            target.writestr(archive_entry(renames.get(item.filename, item.filename), item.date_time),
                             source.read(item.filename))
         for name, data in additions.items():
-            target.writestr(_entry(name), data)
+            target.writestr(archive_entry(name), data)
     os.replace(rewritten, fmu)
 
 
@@ -48,5 +53,5 @@ def write_archive(folder: Path, fmu: Path) -> Path:
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
         for path in sorted(folder.rglob("*")):
             if path.is_file():
-                archive.writestr(_entry(str(path.relative_to(folder))), path.read_bytes())
+                archive.writestr(archive_entry(str(path.relative_to(folder))), path.read_bytes())
     return fmu

@@ -13,6 +13,7 @@ but the file.
 
 from __future__ import annotations
 
+import os
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -24,7 +25,11 @@ from ..core.errors import InputError
 from ..core.grid import TIME_TOLERANCE
 from ..core.scenario import Scenario
 from ..cosim.wiring import element_links
+from ..fmu.archive import archive_entry
 from ..fmu.interface import BuiltFmus
+
+SSP_FMI_VERSION = 2
+"""SSP 1.0 connects FMI 2.0 units (scalar connectors): the FMI version of the FMUs an SSP carries."""
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -96,13 +101,39 @@ def _own_plant(scenario: Scenario, plant, names: dict | None) -> tuple[Path, dic
     return plant, mapping
 
 
+def check_fmi_version(fmi: int) -> None:
+    """Refuse, by field, FMUs of an FMI version an SSP 1.0 cannot connect."""
+    if fmi != SSP_FMI_VERSION:
+        raise InputError("fmi", "SSP 1.0 connects FMI 2.0 FMUs (its connectors are scalars); export the native "
+                                "FMI 2.0 FMUs, or load the FMI 3.0 ones into your tool one by one")
+
+
+def ssp_target(path) -> Path:
+    """The .ssp file to write, checked before any work: not a folder, in a folder that exists (it is created
+    when it does not) and can be written."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError("output", f"{path} is a folder; give the name of the .ssp file to write in it, such as "
+                                   f"{path / 'loop.ssp'}")
+    folder = path.parent
+    if folder.exists() and not folder.is_dir():
+        raise InputError("output", f"{folder} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError("output", f"cannot create the folder {folder}: {exc.strerror}") from None
+    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise InputError("output", f"{path} cannot be written")
+    return path
+
+
 def export_ssp(scenario: Scenario, path, fmus: BuiltFmus, *, plant=None, connect: dict | None = None) -> Path:
     """Write the scenario as an SSP 1.0 package.
 
     Parameters
     ----------
     scenario : Scenario
-    path : path of the .ssp to write
+    path : path of the .ssp to write (its folder is created when it does not exist)
     fmus : BuiltFmus
         The FMUs to package.
     plant : path, optional
@@ -127,10 +158,8 @@ def export_ssp(scenario: Scenario, path, fmus: BuiltFmus, *, plant=None, connect
     ...     "SystemStructure.ssd" in zipfile.ZipFile(ssp).namelist()
     True
     """
-    if fmus.fmi_version != 2:
-        raise InputError("fmi", "SSP 1.0 packages FMI 2.0 FMUs (its connectors are scalars); export the native "
-                                "FMI 2.0 FMUs, or load the FMI 3.0 ones into your tool one by one")
-    path = Path(path)
+    check_fmi_version(fmus.fmi_version)
+    path = ssp_target(path)
     sources = dict(fmus.paths)
     rename = {}
     if plant is not None:
@@ -179,13 +208,16 @@ def export_ssp(scenario: Scenario, path, fmus: BuiltFmus, *, plant=None, connect
                       endElement=end_element, endConnector=end_connector)
     ET.SubElement(root, _q(SSD, "DefaultExperiment"), startTime=repr(scenario.t0), stopTime=repr(scenario.Tf))
     ET.indent(root)
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
-        archive.writestr("SystemStructure.ssd", ET.tostring(root, encoding="unicode", xml_declaration=True))
+    staged = path.with_name(path.name + ".part")  # a reader never sees half a package
+    with zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr(archive_entry("SystemStructure.ssd"),
+                         ET.tostring(root, encoding="unicode", xml_declaration=True))
         for source, values in parameter_files.items():
             ET.indent(values)
-            archive.writestr(source, ET.tostring(values, encoding="unicode", xml_declaration=True))
+            archive.writestr(archive_entry(source), ET.tostring(values, encoding="unicode", xml_declaration=True))
         for role in COMPONENTS:
-            archive.write(sources[role], f"resources/{Path(sources[role]).name}")
+            archive.writestr(archive_entry(f"resources/{Path(sources[role]).name}"), Path(sources[role]).read_bytes())
+    os.replace(staged, path)
     return path
 
 
