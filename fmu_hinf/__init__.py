@@ -60,6 +60,7 @@ _PUBLIC = {
     "BuildError": "core.errors",
     "CosimulationError": "core.errors",
     "EstimationWarning": "core.errors",
+    "SamplingWarning": "core.errors",
 }
 """Public name → the module (below this package) that defines it."""
 

@@ -319,3 +319,44 @@ def test_a_certificate_of_a_non_finite_solution_fails_never_passes(designs):
     for P in (np.full((2, 2), np.inf), np.full((2, 2), np.nan), np.diag([1e200, 1e200])):
         certificate = certify_theorem2(system, P, 0.9)
         assert not certificate.passed and "overflowed" in certificate.summary()
+
+
+def late_grid(scenario, step: float = 0.012) -> np.ndarray:
+    """A host's grid of fixed steps that misses the observation times (the first it misses: 0.05, taken at 0.06)."""
+    return np.arange(0.0, scenario.tN + 3 * step, step)
+
+
+def decaying(scenario, t: float) -> np.ndarray:
+    """A reference like Example 1's observed one (âr = −1.5182), at any time."""
+    return scenario.Xr[:, 0] * np.exp(-1.5182 * t)
+
+
+def test_the_controller_says_once_when_it_first_takes_a_sample_late(scenarios):
+    from fmu_hinf.core.errors import SamplingWarning
+    from fmu_hinf.dynamics.controller import HybridController
+    scenario = scenarios["example1"]
+    controller = HybridController.for_scenario(scenario)
+    with pytest.warns(SamplingWarning) as caught:
+        for t in late_grid(scenario):
+            controller.control(float(t), np.zeros(1), decaying(scenario, t))
+    assert len(caught) == 1, [str(w.message) for w in caught]
+    assert str(caught[0].message).startswith("sample of xr taken late: sample 1 is due at t = 0.05 and "
+                                             "was taken at t = 0.06, 0.01 s late")
+    assert controller.memory.sample_times[1] == 0.06  # the time it was taken, which the estimate uses
+
+
+@pytest.mark.slow
+def test_every_variant_of_the_controller_fmu_warns_once_about_a_late_sample(every_variant, scenarios):
+    from fmu_hinf.cosim.unit import Unit
+    scenario = scenarios["example1"]
+    times = late_grid(scenario)
+    with Unit(every_variant["example1"]["controller"], "late") as unit:
+        unit.initialize(0.0)
+        for t, h in zip(times[:-1], np.diff(times)):
+            unit.set("x", [0.0])
+            unit.set("xr", decaying(scenario, t))
+            unit.do_step(float(t), float(h))
+        warnings = [m.text for m in unit.messages if m.status == 1]
+    assert len(warnings) == 1, warnings
+    assert warnings[0].startswith("sample of xr taken late: sample 1 is due at t = 0.05 and was taken "
+                                  "at t = 0.06"), warnings

@@ -16,7 +16,7 @@ import warnings
 import numpy as np
 
 from ..core import interrupts
-from ..core.errors import EstimationWarning, FmuHinfError, InputError
+from ..core.errors import EstimationWarning, FmuHinfError, InputError, SamplingWarning
 from ..core.jsonsafe import json_safe
 from ..core.options import ESTIMATOR, METHOD, SCHEME, THEOREM3
 from ..core.threads import single_threaded
@@ -412,6 +412,7 @@ def main(argv=None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", EstimationWarning)
+            warnings.simplefilter("always", SamplingWarning)
             return single_threaded(args.handler)(args)
     except InputError as exc:
         print(f"fmu-hinf: error: {exc}", file=sys.stderr)

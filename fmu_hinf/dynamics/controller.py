@@ -13,12 +13,13 @@ The value returned at a communication point t is held over [t, t + h]
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..core.adaptation import AdaptationOptions
-from ..core.errors import InputError
+from ..core.errors import InputError, SamplingWarning, late_sample_message
 from ..core.grid import same_time, time_tolerance
 from ..core.options import DesignOptions
 from ..core.scenario import Scenario
@@ -147,7 +148,9 @@ class HybridController:
     A sample is recorded at the first communication point at or after each
     observation time, with the time it was actually taken; the Theorem 1
     estimator accepts uneven spacing, so a master whose grid misses a sample
-    time gives a slightly different, still consistent, estimate.
+    time gives a slightly different, still consistent, estimate. The first
+    sample taken late raises a :class:`~fmu_hinf.core.errors.SamplingWarning`
+    saying by how much.
     """
 
     def __init__(self, plant: Plant, B3, Q, R, rho: float, observation_times, T1: float,
@@ -224,7 +227,10 @@ class HybridController:
         if t >= due - time_tolerance(due):
             # a master that accumulates t += h arrives at 0.20000000000000004: that is the sample time,
             # and recording it as such keeps the estimate (and the flat stage-3 design) identical
-            memory.sample_times.append(float(due) if same_time(t, due) else float(t))
+            on_time = same_time(t, due)
+            if not on_time and np.array_equal(memory.sample_times, self.observation_times[:recorded]):
+                warnings.warn(late_sample_message(recorded, float(due), float(t)), SamplingWarning, stacklevel=3)
+            memory.sample_times.append(float(due) if on_time else float(t))
             memory.samples.append(_one_reference(xr))
 
     def _design(self) -> None:
