@@ -87,6 +87,21 @@ def test_an_interrupted_sweep_keeps_its_finished_rows_and_resume_runs_only_the_o
     assert {row["task"]: row for row in table("out")}[kept[0]["task"]]["rms_e_3"] == kept[0]["rms_e_3"]
 
 
+@pytest.mark.slow
+def test_ctrl_c_on_a_sweep_on_a_local_cluster_is_one_line(tmp_path):
+    # Ctrl-C reaches the terminal's whole process group: each dask worker printed its traceback (69 lines)
+    process = subprocess.Popen(CLI + ["sweep", "example3", "--seeds", "60", "--workers", "2", "--no-plots", "-o",
+                                      "out"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
+    lines = wait_for_line(process, "(12/60 tasks")
+    os.killpg(process.pid, signal.SIGINT)
+    _, rest = process.communicate(timeout=120)
+    assert process.returncode == 130, rest
+    progress = [line for line in lines + rest.splitlines(True) if line.startswith("sweep (engine): ")]
+    assert [line for line in rest.splitlines() if line not in {p.rstrip() for p in progress}] == [
+        "fmu-hinf: interrupted (SIGINT); the finished tasks are in out/sweep.csv, --resume runs the others"]
+
+
 def test_resume_refuses_the_table_of_another_sweep(scenarios, tmp_path):
     from fmu_hinf.app.sweep import run_sweep
     from fmu_hinf.core.errors import InputError

@@ -261,9 +261,9 @@ def _sweep(args) -> int:
             rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
                              workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
                              table=table, resume=args.resume, progress=advance)
-    except KeyboardInterrupt:
-        print(f"sweep: the finished tasks are in {table}; --resume runs the others", file=sys.stderr)
-        raise
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, interrupts.Interrupted) else signal.SIGINT
+        raise interrupts.Interrupted(signum, f"the finished tasks are in {table}, --resume runs the others") from None
     table = write_table(rows, table)  # in task order
     plots = write_plots(rows, grid, folder) if grid and not args.no_plots else []
     summary = summarise(rows, grid)
@@ -425,7 +425,8 @@ def main(argv=None) -> int:
         return 0
     except KeyboardInterrupt as exc:
         stopped = exc if isinstance(exc, interrupts.Interrupted) else interrupts.Interrupted(signal.SIGINT)
-        print(f"fmu-hinf: interrupted ({signal.Signals(stopped.signum).name})", file=sys.stderr)
+        note = f"; {stopped.note}" if stopped.note else ""
+        print(f"fmu-hinf: interrupted ({signal.Signals(stopped.signum).name}){note}", file=sys.stderr)
         return stopped.exit_status
 
 

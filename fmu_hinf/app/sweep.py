@@ -18,6 +18,7 @@ import csv
 import hashlib
 import itertools
 import json
+import logging
 import math
 import tempfile
 import time
@@ -28,6 +29,7 @@ import numpy as np
 
 from ..analysis.performance import star_sides
 from ..analysis.trajectory import Trajectory
+from ..core import interrupts
 from ..core.errors import InputError
 from ..core.jsonsafe import json_safe
 from ..core.scenario import Scenario
@@ -269,11 +271,13 @@ LOCAL_CLUSTER_CONFIG = {
 
 
 def local_cluster(workers: int):
-    """A dask ``LocalCluster`` of ``workers`` single-threaded processes with `LOCAL_CLUSTER_CONFIG`."""
+    """A dask ``LocalCluster`` of ``workers`` single-threaded processes with `LOCAL_CLUSTER_CONFIG`; the worker
+    processes ignore SIGINT, so Ctrl-C stops the driver alone, which then closes them."""
     import dask
     from distributed import LocalCluster
-    with dask.config.set(LOCAL_CLUSTER_CONFIG):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), interrupts.children_ignore_sigint():
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=logging.ERROR)
 
 
 def _check_scheduler(scheduler: str) -> None:

@@ -29,12 +29,15 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class Interrupted(KeyboardInterrupt):
-    """The work was stopped by a signal; ``exit_status`` is what a shell reports (130 for SIGINT, 143 for SIGTERM)."""
+    """The work was stopped by a signal; ``exit_status`` is what a shell reports (130 for SIGINT, 143 for SIGTERM).
 
-    def __init__(self, signum: int):
+    ``note`` says what the interrupted work kept, for the one line the command line prints."""
+
+    def __init__(self, signum: int, note: str = ""):
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
         self.exit_status = 128 + signum
+        self.note = note
 
 
 class Deferred:
@@ -96,3 +99,22 @@ def deferred_interrupts():
             _active[-1].pending = _active[-1].pending or deferred.pending
         else:
             raise Interrupted(deferred.pending)
+
+
+@contextmanager
+def children_ignore_sigint():
+    """Processes started inside the block ignore SIGINT (an ignored signal stays ignored across exec).
+
+    Ctrl-C reaches every process of the terminal's foreground group; worker processes started for this one
+    (a dask LocalCluster's) would each print a traceback. Ignoring it there leaves the interrupt to this process,
+    which stops the work and closes them. Outside the main thread it does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
