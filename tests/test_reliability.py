@@ -50,7 +50,7 @@ def test_an_interrupted_cosimulation_ends_with_one_line_and_the_shells_status(bu
     scratch.mkdir()
     process = start(["run", "example3", "--fmus", str(built["example3"].folder), "--no-plots", "-o", "out"], tmp_path,
                     TMPDIR=str(scratch))
-    wait_for_line(process, "co-simulation: 10%")
+    wait_for_line(process, "of the fork at T1): 10%")
     process.send_signal(signum)
     _, rest = process.communicate(timeout=120)
     assert process.returncode == status, rest
@@ -375,3 +375,52 @@ def test_every_variant_of_the_controller_fmu_warns_once_about_a_late_sample(ever
     assert len(warnings) == 1, warnings
     assert warnings[0].startswith("sample of xr taken late: sample 1 is due at t = 0.05 and was taken "
                                   "at t = 0.06"), warnings
+
+
+def test_montecarlo_json_keeps_stderr_quiet(tmp_path):
+    # it used to write the kernel's message and the progress to stderr, where running.md says --json is quiet
+    done = run_cli("montecarlo", "example1", "--paths", "3000", "--chunk", "500", "--json", cwd=tmp_path)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert json.loads(done.stdout)["paths"] == 3000
+
+
+@pytest.mark.slow
+def test_montecarlo_says_it_compiles_the_kernel_on_a_fresh_cache_and_loads_it_after(tmp_path):
+    cache = tmp_path / "cache"
+    said = []
+    for _ in range(2):
+        done = run_cli("montecarlo", "example1", "--paths", "2000", "--chunk", "200", cwd=tmp_path,
+                       XDG_CACHE_HOME=str(cache))
+        assert done.returncode == 0, done.stderr
+        said.append(done.stderr.splitlines()[0])
+    assert said[0].startswith("montecarlo: compiling the Monte Carlo kernel for this loop (once per machine")
+    assert "usually 20 s to 3 minutes" in said[0]
+    assert said[1] == "montecarlo: loading the compiled Monte Carlo kernel from the cache"
+
+
+def test_progress_leaves_the_set_up_before_advance_0_out_of_the_time_left(monkeypatch):
+    # the kernel's compilation (149 s on a fresh machine) made the first estimate "about 597 s left"
+    import io
+    from fmu_hinf.app import progress as module
+    clock = iter([0.0, 100.0, 101.0])  # opened, the paths start after a compilation, the first tenth is done
+    monkeypatch.setattr(module.time, "perf_counter", lambda: next(clock))
+    stream = io.StringIO()
+    with module.progress(100, "montecarlo", "path", stream=stream) as advance:
+        advance(0)
+        advance(10)
+    assert stream.getvalue() == "montecarlo: 10% (10/100 paths, 1.0 s, about 9 s left)\n"
+
+
+@pytest.mark.slow
+def test_an_interrupted_build_leaves_no_empty_folders_and_the_progress_says_what_it_counts(tmp_path):
+    process = start(["run", "example3", "--no-plots"], tmp_path)
+    lines = wait_for_line(process, "building the FMUs: 25% (1/4 FMUs")  # a build is no longer silent
+    process.send_signal(signal.SIGINT)
+    _, rest = process.communicate(timeout=120)
+    assert process.returncode == 130, lines + [rest]
+    assert rest.strip().splitlines()[-1] == "fmu-hinf: interrupted (SIGINT)"
+    assert sorted(path.name for path in tmp_path.iterdir()) == []  # neither fmu-build/example3/ nor results/
+    done = subprocess.run(CLI + ["run", "example1", "--native", "--no-plots"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "co-simulation (600 steps, then 300 of the fork at T1): 10% (90/900 steps" in done.stderr

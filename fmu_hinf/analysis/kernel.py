@@ -24,6 +24,7 @@ beforehand.
 
 from __future__ import annotations
 
+import os
 from collections import namedtuple
 from typing import NamedTuple
 
@@ -416,7 +417,6 @@ def _unrolled_kernel(n: int, nu: int, structure: Structure | None = None):
     if key not in _unrolled:
         import hashlib
         import importlib.util
-        import os
         import sys
         import tempfile
         from pathlib import Path
@@ -446,6 +446,39 @@ def _unrolled_kernel(n: int, nu: int, structure: Structure | None = None):
         spec.loader.exec_module(module)
         _unrolled[key] = numba.njit(parallel=True, cache=True, fastmath=True)(module.kernel)
     return _unrolled[key]
+
+
+def _dispatcher(n: int, nu: int, coefficients: Coefficients, unrolled: bool, structural_zeros: bool):
+    """The compiled function :func:`accumulate` runs for these coefficients (generated or general)."""
+    if not unrolled:
+        return _get_kernel()
+    return _unrolled_kernel(n, nu, Structure.of(*coefficients) if structural_zeros else None)
+
+
+def machine_code(loop, maps) -> str:
+    """Where :func:`accumulate`'s machine code for this loop comes from: ``"ready"`` (this process has it),
+    ``"cached"`` (numba's cache on disk holds it: loading takes a fraction of a second) or ``"compile"``
+    (once per machine and loop structure; see :data:`COMPILE_TIME`)."""
+    n = loop.n
+    dispatcher = _dispatcher(n, loop.scenario.plant.nu, _coefficients(loop, maps), generated(n), True)
+    if dispatcher.signatures:
+        return "ready"
+    cache = getattr(getattr(getattr(dispatcher, "_cache", None), "_cache_file", None), "_index_path", None)
+    return "cached" if cache is not None and os.path.exists(cache) else "compile"
+
+
+COMPILE_TIME = "20 s to 3 minutes"
+"""How long compiling a kernel takes on two cores: 23 s (Example 1) and 39 s (Example 3) on this project's
+machine with the random streams already compiled, 149 s reported for a first run on a fresh machine."""
+
+
+def warm_up(loop, maps, *, second_moments: bool = True) -> None:
+    """Compile (or load) the kernel for this loop by running it on one path whose results are dropped, so that
+    the timing of the paths that count does not include it."""
+    if generated(loop.n):
+        accumulate(loop, maps, streams=(0, 0, 1, False), second_moments=second_moments)
+    else:
+        accumulate(loop, maps, np.zeros((1, maps.h.size)), second_moments=second_moments)
 
 
 def generated(n: int) -> bool:
@@ -505,7 +538,6 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     unrolled = unrolled and generated(n)
     if (dW is None) == (streams is None) or (streams is not None and not unrolled):
         raise ValueError("give the increments or, to a kernel that draws them, their streams")
-    kernel = None if unrolled else _get_kernel()
     threads = threads or numba.get_num_threads()
     steps = maps.h.size
     if streams is None:
@@ -526,8 +558,7 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
                  bool(second_moments), threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz]
     if unrolled:
         arguments += [draw, *stream_words(seed, BROWNIAN), int(first_path), int(paths), bool(antithetic)]
-        kernel = _unrolled_kernel(n, nu, Structure.of(*c) if structural_zeros else None)
-    kernel(*arguments)
+    _dispatcher(n, nu, c, unrolled, structural_zeros)(*arguments)
     total_zz = None
     if second_moments:
         total_zz = sum_zz.sum(axis=0)

@@ -148,7 +148,7 @@ def design_on_common_reference(scenario: Scenario, times: np.ndarray, xr: np.nda
 @single_threaded
 def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, scheme: str | None = None,
                     antithetic: bool = False, chunk: int = 10_000, design: Design | None = None,
-                    engine: str = "auto", second_moments: bool = True, progress=None) -> MonteCarlo:
+                    engine: str = "auto", second_moments: bool = True, progress=None, notify=None) -> MonteCarlo:
     """Simulate ``paths`` paths in chunks and stream the statistics.
 
     Parameters
@@ -173,7 +173,10 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     second_moments : bool
         Accumulate ``Σ x̃x̃'`` at every grid point (the costliest statistic).
     progress : callable, optional
-        Called with the number of paths of each finished chunk.
+        Called with the number of paths of each finished chunk, and with 0 when the paths start (after the
+        design and the compiled kernel's compilation or loading).
+    notify : callable, optional
+        Called with one line when the compiled kernel is compiled or loaded from numba's cache first.
 
     Returns
     -------
@@ -217,24 +220,32 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     sum_z = np.zeros((steps + 1, 2 * n))
     sum_zz = np.zeros((steps + 1, 2 * n, 2 * n)) if second_moments else None
     statistics = PathStatistics()
-    loop = maps = None
     seed = scenario.seed if seed is None else seed
     # a kernel that draws the increments itself needs no buffer for them; otherwise the kernel is done with a
     # chunk's increments when it returns, so the chunks share one buffer
     dW_buffer = np.empty((min(chunk, paths), steps)) if fast and not inside else None
     counts = ({"alarms": 0, "redesigns": 0, "refused": 0, "paths_with_alarm": 0, "paths_redesigned": 0}
               if scenario.adaptation.enabled else None)
+    if fast:
+        if design is None:
+            design = design_on_common_reference(scenario, times, common_reference(scenario))
+        loop = closed_loop(scenario, design)
+        maps = step_maps(loop, scheme)
+        source = kernel.machine_code(loop, maps)
+        if source != "ready":
+            if notify is not None:
+                notify(f"compiling the Monte Carlo kernel for this loop (once per machine and loop structure, "
+                       f"usually {kernel.COMPILE_TIME}; later runs load it)" if source == "compile" else
+                       "loading the compiled Monte Carlo kernel from the cache")
+            kernel.warm_up(loop, maps, second_moments=second_moments)
+    if progress is not None:
+        progress(0)
     for first in range(0, paths, chunk):
         block = min(chunk, paths - first)
         if not inside:
             inputs = exogenous_inputs(scenario, times, block, seed=seed, first_path=first, antithetic=antithetic,
                                       dW_out=None if dW_buffer is None else dW_buffer[:block])
         if fast:
-            if loop is None:
-                if design is None:
-                    design = design_on_common_reference(scenario, times, common_reference(scenario))
-                loop = closed_loop(scenario, design)
-                maps = step_maps(loop, scheme)
             increments = {"streams": (seed, first, block, antithetic)} if inside else {"dW": inputs.dW}
             block_integrals, block_tN, block_T1, block_x2, block_z, block_zz = kernel.accumulate(
                 loop, maps, second_moments=second_moments, **increments)

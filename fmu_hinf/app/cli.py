@@ -12,10 +12,12 @@ import os
 import signal
 import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 
 from ..core import interrupts
+from ..core.folders import removed_if_left_empty
 from ..core.errors import EstimationWarning, FmuHinfError, InputError, SamplingWarning
 from ..core.jsonsafe import json_safe
 from ..core.options import ESTIMATOR, METHOD, SCHEME, THEOREM3
@@ -34,7 +36,7 @@ def _design(args) -> int:
     from ..synthesis.pipeline import design_scenario
     from .reports import format_design
 
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args)
     design = design_scenario(scenario, rho=args.rho, method=args.method, estimator=args.estimator,
                              theorem3=args.theorem3, discount=args.discount)
     if args.json:
@@ -44,101 +46,71 @@ def _design(args) -> int:
     return 0
 
 
+def _scenario(args):
+    """The scenario a command names, with its --seed and --adapt applied where the command has them."""
+    scenario = load_scenario(args.scenario)
+    if getattr(args, "seed", None) is not None:
+        scenario = scenario.replace(seed=args.seed)
+    if getattr(args, "adapt", False):
+        scenario = scenario.replace(adapt=True)
+    return scenario
+
+
+def _fmus(scenario, folder, args, *, quiet: bool = False):
+    """The scenario's FMUs of the variant the options ask for: reused when current, else built with progress."""
+    from ..fmu.build import current_fmus, default_folder, ensure_fmus, variant_name
+    folder = folder or default_folder(scenario, variant_name(native=args.native, fmi=args.fmi))
+    if current_fmus(scenario, folder, native=args.native, fmi=args.fmi) is not None:
+        return ensure_fmus(scenario, folder, native=args.native, fmi=args.fmi)
+    with progress(4, "building the FMUs", "FMU", quiet=quiet) as advance:
+        return ensure_fmus(scenario, folder, native=args.native, fmi=args.fmi, progress=advance)
+
+
+def _note(quiet: bool):
+    """A function that says one line on stderr (nothing when quiet: --json keeps stderr quiet)."""
+    return (lambda line: None) if quiet else (lambda line: print(f"montecarlo: {line}", file=sys.stderr, flush=True))
+
+
 def _montecarlo(args) -> int:
-    from ..analysis import kernel
-    from ..analysis.moments import exact_moments, scheme_moments
+    from ..analysis.comparison import monte_carlo_summary
     from ..analysis.montecarlo import run_monte_carlo
 
-    scenario = load_scenario(args.scenario)
-    if args.seed is not None:
-        scenario = scenario.replace(seed=args.seed)
-    if args.adapt:
-        scenario = scenario.replace(adapt=True)
-    if scenario.deterministic and scenario.single_model and kernel.available() and not kernel.ready():
-        print("montecarlo: loading the compiled kernel (the first run after an install compiles it, which takes "
-              "up to a minute; it is cached for the runs after)", file=sys.stderr, flush=True)
-    with progress(args.paths, "montecarlo", "path") as advance:
+    scenario = _scenario(args)
+    with progress(args.paths, "montecarlo", "path", quiet=args.json) as advance:
         # the per-point second moments are the costliest statistic, and nothing here prints them
         mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
-                             chunk=args.chunk, second_moments=False, progress=advance)
-    effort = mc.design.stage3.objective == "effort"
-    rho = scenario.rho
-    star_mc = [mc.star(rho, stage, effort) for stage in (2, 3)]
-    scheme = args.scheme or scenario.scheme
-    n, durations = scenario.n, mc.durations
-    try:
-        # what the Monte Carlo estimates (its scheme's exact moments), the continuous-time loop it discretises,
-        # and the loop of the theorems (feedback on x̃(t), the design model)
-        of_scheme = scheme_moments(scenario, mc.design, scheme=scheme)
-        moments = exact_moments(scenario, mc.design)
-        theorem = exact_moments(scenario, mc.design, model="design", control="continuous")
-        exact = {label: {"star": [m.star(rho, stage, riemann=True) for stage in (2, 3)],
-                         "final": float(np.trace(m.second[-1][:n, :n])),
-                         "rms": np.sqrt(m.integral("e2", riemann=True) / durations).tolist()}
-                 for label, m in (("scheme", of_scheme), ("exact", moments))}
-        star_theorem = [theorem.star(rho, stage) for stage in (2, 3)]
-        weak = {"star_lhs": [a[0] - b[0] for a, b in zip(exact["scheme"]["star"], exact["exact"]["star"])],
-                "star_rhs": [a[1] - b[1] for a, b in zip(exact["scheme"]["star"], exact["exact"]["star"])],
-                "E_x_Tf_squared": exact["scheme"]["final"] - exact["exact"]["final"],
-                "stage_rms_e": [a - b for a, b in zip(exact["scheme"]["rms"], exact["exact"]["rms"])]}
-        exact_note = None
-    except InputError as exc:
-        unknown = {"star": [(None, None), (None, None)], "final": None, "rms": [None] * 3}
-        exact, star_theorem, weak = {"scheme": unknown, "exact": unknown}, [(None, None), (None, None)], None
-        exact_note = str(exc)
-    star_exact, final_exact = exact["exact"]["star"], exact["exact"]["final"]
-    redesigned = mc.adaptation["paths_redesigned"] if mc.adaptation is not None else 0.0
-    # (★) is stated for one pair of gains; a path that re-designed ran others after its re-design
-    star_note = None
-    if redesigned:
-        star_note = (f"{redesigned:.1%} of the paths re-designed: for them the Monte Carlo (★) columns, which weigh "
-                     f"x̃ with the tN design's P2 and P3, are not the theorem's check"
-                     + ("; the exact columns are the tN design's loop without re-designs" if exact_note is None
-                        else ""))
-    rms, rms_se = mc.stage_rms_e()
-    mean, mean_se = mc.stage_mean_e()
-    final = mc.final_x2()
-    summary = {
-        "scenario": scenario.name, "paths": args.paths, "seed": scenario.seed,
-        "scheme": scheme, "antithetic": args.antithetic,
-        "stage_mean_e": mean, "stage_mean_e_se": mean_se, "stage_rms_e": rms, "stage_rms_e_se": rms_se,
-        "star_stages": [2, 3],
-        "star_lhs_mc": [lhs[0] for lhs, _ in star_mc], "star_lhs_mc_se": [lhs[1] for lhs, _ in star_mc],
-        "star_rhs_mc": [rhs[0] for _, rhs in star_mc], "star_rhs_mc_se": [rhs[1] for _, rhs in star_mc],
-        "star_lhs_scheme": [lhs for lhs, _ in exact["scheme"]["star"]],
-        "star_rhs_scheme": [rhs for _, rhs in exact["scheme"]["star"]],
-        "star_lhs_exact": [lhs for lhs, _ in star_exact], "star_rhs_exact": [rhs for _, rhs in star_exact],
-        "star_lhs_theorem": [lhs for lhs, _ in star_theorem], "star_rhs_theorem": [rhs for _, rhs in star_theorem],
-        "stage_rms_e_scheme": exact["scheme"]["rms"], "stage_rms_e_exact": exact["exact"]["rms"],
-        "E_x_Tf_squared_mc": final[0], "E_x_Tf_squared_mc_se": final[1],
-        "E_x_Tf_squared_scheme": exact["scheme"]["final"], "E_x_Tf_squared_exact": final_exact,
-        "weak_error": weak, "exact_note": exact_note, "star_note": star_note, "adaptation": mc.adaptation,
-    }
+                             chunk=args.chunk, second_moments=False, progress=advance, notify=_note(args.json))
+    summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic)
     if args.json:
         print_json(summary)
         return 0
-    print(f"{scenario.name}: {args.paths} paths, seed {scenario.seed}, {summary['scheme']}")
+    scheme, mean, rms = summary["scheme"], summary["stage_mean_e"], summary["stage_rms_e"]
+    print(f"{scenario.name}: {args.paths} paths, seed {scenario.seed}, {scheme}")
     print("stage   mean |e| ± se            RMS |e| ± se")
     for stage in range(3):
-        print(f"  {stage + 1}     {mean[stage]:.6g} ± {mean_se[stage]:.2g}      {rms[stage]:.6g} ± {rms_se[stage]:.2g}")
+        print(f"  {stage + 1}     {mean[stage]:.6g} ± {summary['stage_mean_e_se'][stage]:.2g}      "
+              f"{rms[stage]:.6g} ± {summary['stage_rms_e_se'][stage]:.2g}")
     fmt = lambda value: "—" if value is None else f"{value:.6g}"  # noqa: E731
     print(f"(★)       LHS (Monte Carlo)      RHS (Monte Carlo)      {scheme + ' exact':>13} LHS, RHS"
           "    continuous-time LHS, RHS")
-    for index, stage in enumerate((2, 3)):
-        (lhs, lhs_se), (rhs, rhs_se) = star_mc[index]
-        of_scheme, continuous = exact["scheme"]["star"][index], star_exact[index]
-        print(f"  stage {stage}  {lhs:.6g} ± {lhs_se:.2g}    {rhs:.6g} ± {rhs_se:.2g}    "
-              f"{fmt(of_scheme[0]):>10}, {fmt(of_scheme[1]):<10}   {fmt(continuous[0]):>10}, {fmt(continuous[1])}")
-    if exact_note:
-        print(f"  exact moments: {exact_note}")
-    if star_note:
-        print(f"  {star_note}")
+    for index, stage in enumerate(summary["star_stages"]):
+        column = lambda key: summary[key][index]  # noqa: E731
+        print(f"  stage {stage}  {column('star_lhs_mc'):.6g} ± {column('star_lhs_mc_se'):.2g}    "
+              f"{column('star_rhs_mc'):.6g} ± {column('star_rhs_mc_se'):.2g}    "
+              f"{fmt(column('star_lhs_scheme')):>10}, {fmt(column('star_rhs_scheme')):<10}   "
+              f"{fmt(column('star_lhs_exact')):>10}, {fmt(column('star_rhs_exact'))}")
+    if summary["exact_note"]:
+        print(f"  exact moments: {summary['exact_note']}")
+    if summary["star_note"]:
+        print(f"  {summary['star_note']}")
     if mc.adaptation is not None:
         a = mc.adaptation
         print(f"adaptation: per path {a['alarms']:.3g} alarms, {a['redesigns']:.3g} re-designs, {a['refused']:.3g} "
               f"refused; {a['paths_with_alarm']:.1%} of the paths raised an alarm")
-    print(f"E|x(Tf)|²: {final[0]:.6g} ± {final[1]:.2g} (Monte Carlo), {fmt(exact['scheme']['final'])} ({scheme}, "
-          f"exact), {fmt(final_exact)} (continuous time)")
+    print(f"E|x(Tf)|²: {summary['E_x_Tf_squared_mc']:.6g} ± {summary['E_x_Tf_squared_mc_se']:.2g} (Monte Carlo), "
+          f"{fmt(summary['E_x_Tf_squared_scheme'])} ({scheme}, exact), {fmt(summary['E_x_Tf_squared_exact'])} "
+          f"(continuous time)")
+    weak = summary["weak_error"]
     if weak:
         print(f"  the Monte Carlo estimates its scheme's moments; their distance to the continuous-time loop is the "
               f"weak error, not sampling error\n  (weak error of E|x(Tf)|²: {weak['E_x_Tf_squared']:.3g}, of RMS |e| "
@@ -147,34 +119,34 @@ def _montecarlo(args) -> int:
 
 
 def _build(args) -> int:
-    from ..fmu.build import build_fmus, validate
+    from ..fmu.build import build_fmus
 
-    scenario = load_scenario(args.scenario)
-    built = build_fmus(scenario, args.output, native=args.native, fmi=args.fmi, plain=args.plain)
-    for role, path in built.paths.items():
-        problems = validate(path)
-        print(f"{path}  ({role}; validate_fmu: {'no problems' if not problems else '; '.join(problems)})")
+    scenario = _scenario(args)
+    with progress(4, "building the FMUs", "FMU") as advance:
+        built = build_fmus(scenario, args.output, native=args.native, fmi=args.fmi, plain=args.plain,
+                           progress=advance)
+    for role, path in built.paths.items():  # the build refuses an FMU that does not validate or load
+        print(f"{path}  ({role}; validate_fmu: no problems; loads and instantiates)")
     return 0
 
 
 def _run(args) -> int:
     from ..cosim.master import run_cosimulation
-    from ..fmu.build import ensure_fmus
     from .reports import results_folder, write_results
 
-    scenario = load_scenario(args.scenario)
-    if args.seed is not None:
-        scenario = scenario.replace(seed=args.seed)
-    if args.adapt:
-        scenario = scenario.replace(adapt=True)
-    folder = results_folder(args.output or f"results/{scenario.folder_name}", scenario)  # before the work
-    fmus = ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi)
-    times = scenario.grid()
-    steps = 2 * (times.size - 1) - int(np.searchsorted(times, scenario.T1))  # the fork re-runs [T1, Tf]
-    with progress(steps, "co-simulation", "step", quiet=args.json) as advance:
-        result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
-                                  logging_on=args.fmu_logging, progress=advance)
-    data = write_results(folder, result, scenario, plots=not args.no_plots, error_scale=args.error_scale)
+    scenario = _scenario(args)
+    output = Path(args.output or f"results/{scenario.folder_name}")
+    with removed_if_left_empty(output):  # an interrupted or failed run leaves no empty folder behind
+        folder = results_folder(output, scenario)  # before the work
+        fmus = _fmus(scenario, args.fmus, args, quiet=args.json)
+        times = scenario.grid()
+        steps = times.size - 1
+        fork = steps - int(np.searchsorted(times, scenario.T1))  # the fork re-runs [T1, Tf]
+        with progress(steps + fork, f"co-simulation ({steps} steps, then {fork} of the fork at T1)", "step",
+                      quiet=args.json) as advance:
+            result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
+                                      logging_on=args.fmu_logging, progress=advance)
+        data = write_results(folder, result, scenario, plots=not args.no_plots, error_scale=args.error_scale)
     if args.json:
         print_json(data)
         return 0
@@ -210,20 +182,19 @@ def _run(args) -> int:
 
 
 def _export_ssp(args) -> int:
-    from ..fmu.build import ensure_fmus
     from ..interop.ssp import check_fmi_version, export_ssp, ssp_target
 
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args)
     check_fmi_version(args.fmi)
-    target = ssp_target(args.output)  # before the work
     connect = {}
     for item in args.connect or []:
         ours, _, theirs = item.partition("=")
         if not ours or not theirs:
             raise InputError("connect", f"expected CONNECTOR=NAME (such as x[1]=position), got {item!r}")
         connect[ours.strip()] = theirs.strip()
-    path = export_ssp(scenario, target, ensure_fmus(scenario, args.fmus, native=args.native, fmi=args.fmi),
-                      plant=args.plant, connect=connect)
+    with removed_if_left_empty(Path(args.output).parent):
+        target = ssp_target(args.output)  # before the work
+        path = export_ssp(scenario, target, _fmus(scenario, args.fmus, args), plant=args.plant, connect=connect)
     print(path)
     return 0
 
@@ -251,13 +222,15 @@ def _sweep(args) -> int:
     from .reports import results_folder
     from .sweep import expand, parse_grid, run_sweep, summarise, write_plots, write_table
 
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args)
     grid = parse_grid(args.grid or [])
-    folder = str(results_folder(args.output or f"results/sweep-{scenario.folder_name}", scenario))
+    output = Path(args.output or f"results/sweep-{scenario.folder_name}")
     total = len(expand(grid, args.seeds))
-    table = os.path.join(folder, "sweep.csv")
+    table = os.path.join(output, "sweep.csv")
     try:
-        with progress(total, f"sweep ({args.backend})", "task", quiet=args.json) as advance:
+        with removed_if_left_empty(output), progress(total, f"sweep ({args.backend})", "task",
+                                                     quiet=args.json) as advance:
+            results_folder(output, scenario)  # before the work
             rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
                              workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
                              table=table, resume=args.resume, progress=advance)
@@ -265,7 +238,7 @@ def _sweep(args) -> int:
         signum = exc.signum if isinstance(exc, interrupts.Interrupted) else signal.SIGINT
         raise interrupts.Interrupted(signum, f"the finished tasks are in {table}, --resume runs the others") from None
     table = write_table(rows, table)  # in task order
-    plots = write_plots(rows, grid, folder) if grid and not args.no_plots else []
+    plots = write_plots(rows, grid, str(output)) if grid and not args.no_plots else []
     summary = summarise(rows, grid)
     if args.json:
         print_json({"table": str(table), "plots": plots, "points": summary})

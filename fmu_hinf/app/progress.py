@@ -26,7 +26,8 @@ STEPS = 10
 def progress(total: int, description: str, unit: str, *, quiet: bool = False, stream=None):
     """A function ``advance(count)`` that reports ``count`` more units of ``total`` done.
 
-    ``quiet`` (``--json`` output, for instance) reports nothing.
+    ``advance(0)`` says the work proper starts now: the time before it (a set-up, a compilation) is not
+    counted in the estimate of the time left. ``quiet`` (``--json`` output, for instance) reports nothing.
     """
     stream = sys.stderr if stream is None else stream
     if quiet or total <= 0:
@@ -35,16 +36,23 @@ def progress(total: int, description: str, unit: str, *, quiet: bool = False, st
     if stream.isatty():
         from tqdm import tqdm
         with tqdm(total=total, desc=description, unit=unit, file=stream) as bar:
-            yield bar.update
+
+            def update(count: int = 1) -> None:
+                if count == 0:
+                    bar.reset(total=total)  # tqdm's rate then starts from here
+                bar.update(count)
+            yield update
         return
-    started, done, reported = time.perf_counter(), [0], [0]
+    started, done, reported = [time.perf_counter()], [0], [0]
 
     def advance(count: int = 1) -> None:
+        if count == 0 and done[0] == 0:
+            started[0] = time.perf_counter()
         done[0] += count
         tenth = done[0] * STEPS // total
         if tenth > reported[0]:
             reported[0] = tenth
-            elapsed = time.perf_counter() - started
+            elapsed = time.perf_counter() - started[0]
             left = elapsed * (total - done[0]) / done[0]
             print(f"{description}: {100 * done[0] // total}% ({done[0]}/{total} {unit}s, {elapsed:.1f} s, "
                   f"about {left:.0f} s left)", file=stream, flush=True)

@@ -41,6 +41,7 @@ import zipfile
 from pathlib import Path
 
 from ..core.errors import BuildError
+from ..core.folders import removed_if_left_empty
 from ..core.scenario import Scenario
 from .archive import rewrite_archive
 from .bundle import PACKAGE, PACKAGE_ROOT, closure_files, digest, fmus_source_folder
@@ -304,7 +305,7 @@ def _python_fmu(role: str, config: dict, digest: str, work: Path, plain: bool, l
 
 
 def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: int = 2, plain: bool = False,
-               link_python: bool = True, check: bool = True) -> BuiltFmus:
+               link_python: bool = True, check: bool = True, progress=None) -> BuiltFmus:
     """Build the plant, reference, exogenous-source and controller FMUs of a scenario.
 
     Parameters
@@ -321,7 +322,10 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
     link_python : bool
         Python-source FMUs only: let the shim promote libpython in hosts that have no Python.
     check : bool
-        Validate each FMU with ``fmpy.validation.validate_fmu``; problems raise.
+        Validate each FMU with ``fmpy.validation.validate_fmu`` and load it in a process of its own; problems
+        raise.
+    progress : callable, optional
+        Called with 1 after each of the four FMUs is built.
 
     Returns
     -------
@@ -330,8 +334,9 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
     Raises
     ------
     BuildError
-        When an FMU cannot be built or does not validate; the folder then
-        holds what it held before.
+        When an FMU cannot be built, does not validate or does not load; the
+        folder then holds what it held before (a folder the build created is
+        removed again).
 
     Examples
     --------
@@ -347,38 +352,42 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
     if folder.exists() and not folder.is_dir():
         raise BuildError(f"fmus: {folder} is a file, not a folder")
     _check_owner(folder, scenario)
-    folder.mkdir(parents=True, exist_ok=True)
-    configs = slave_configs(scenario)
-    digests = {role: _digest(role, configs[role], variant) for role in INTERFACES}
-    with tempfile.TemporaryDirectory(prefix="fmu_hinf_build_") as temporary:
-        work = Path(temporary)
-        built = {}
-        for role, interface in INTERFACES.items():
-            if native:
-                path = build_native_fmu(role, scenario, fmi, work, digests[role], configs[role]["description"])
-            else:
-                path = _python_fmu(role, configs[role], digests[role], work, plain, link_python)
-            problems = content_problems(path, interface.model_identifier, variant)
-            if check:
-                problems += validate(path)
+    with removed_if_left_empty(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        configs = slave_configs(scenario)
+        digests = {role: _digest(role, configs[role], variant) for role in INTERFACES}
+        with tempfile.TemporaryDirectory(prefix="fmu_hinf_build_") as temporary:
+            work = Path(temporary)
+            built = {}
+            for role, interface in INTERFACES.items():
+                if native:
+                    path = build_native_fmu(role, scenario, fmi, work, digests[role], configs[role]["description"])
+                else:
+                    path = _python_fmu(role, configs[role], digests[role], work, plain, link_python)
+                problems = content_problems(path, interface.model_identifier, variant)
+                if check:
+                    problems += validate(path)
+                if problems:
+                    raise BuildError(f"{interface.model_identifier}.fmu is not usable:\n  " + "\n  ".join(problems))
+                built[role] = path
+                if progress is not None:
+                    progress(1)
+            problems = load_problems(list(built.values())) if check else []
             if problems:
-                raise BuildError(f"{interface.model_identifier}.fmu is not usable:\n  " + "\n  ".join(problems))
-            built[role] = path
-        problems = load_problems(list(built.values())) if check else []
-        if problems:
-            raise BuildError("the built FMUs do not load:\n  " + "\n  ".join(problems))
-        paths = {}
-        for role, path in built.items():
-            target = folder / f"{INTERFACES[role].model_identifier}.fmu"
-            staged = target.with_suffix(".fmu.part")
-            shutil.copyfile(path, staged)
-            os.replace(staged, target)
-            paths[role] = target
-    manifest = {"scenario": scenario.name, "source": scenario.source, "variant": variant, "checked": check, "fmus": {
-        role: {"file": path.name, "digest": digests[role], "sha256": file_hash(path)} for role, path in paths.items()}}
-    staged = folder / f"{MANIFEST}.part"
-    staged.write_text(json.dumps(manifest, indent=2), encoding="utf-8")
-    os.replace(staged, folder / MANIFEST)
+                raise BuildError("the built FMUs do not load:\n  " + "\n  ".join(problems))
+            paths = {}
+            for role, path in built.items():
+                target = folder / f"{INTERFACES[role].model_identifier}.fmu"
+                staged = target.with_suffix(".fmu.part")
+                shutil.copyfile(path, staged)
+                os.replace(staged, target)
+                paths[role] = target
+        manifest = {"scenario": scenario.name, "source": scenario.source, "variant": variant, "checked": check,
+                    "fmus": {role: {"file": path.name, "digest": digests[role], "sha256": file_hash(path)}
+                             for role, path in paths.items()}}
+        staged = folder / f"{MANIFEST}.part"
+        staged.write_text(json.dumps(manifest, indent=2), encoding="utf-8")
+        os.replace(staged, folder / MANIFEST)
     return BuiltFmus(scenario.name, folder, paths, variant)
 
 
@@ -407,9 +416,12 @@ def current_fmus(scenario: Scenario, folder, *, native: bool = False, fmi: int =
 
 
 def ensure_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: int = 2,
-                plain: bool = False) -> BuiltFmus:
-    """The scenario's FMUs in ``folder``: reused when they are current (`current_fmus`), else built."""
+                plain: bool = False, progress=None) -> BuiltFmus:
+    """The scenario's FMUs in ``folder``: reused when they are current (`current_fmus`), else built (``progress``
+    as for `build_fmus`)."""
     variant = variant_name(native=native, fmi=fmi, plain=plain)
     folder = Path(folder) if folder is not None else default_folder(scenario, variant)
-    return (current_fmus(scenario, folder, native=native, fmi=fmi, plain=plain)
-            or build_fmus(scenario, folder, native=native, fmi=fmi, plain=plain))
+    current = current_fmus(scenario, folder, native=native, fmi=fmi, plain=plain)
+    if current is not None:
+        return current
+    return build_fmus(scenario, folder, native=native, fmi=fmi, plain=plain, progress=progress)
