@@ -147,6 +147,26 @@ def test_check_fails_with_the_reason_on_a_duplicate_variable_name(built, tmp_pat
     assert not results["fmutool -check"].passed and "used by several variables" in results["fmutool -check"].detail
 
 
+def test_check_of_a_file_that_is_no_fmu_fails_every_check_with_its_reason(tmp_path, capsys):
+    # fmutool's line used to read "FAIL fmutool -check … no errors reported", a contradiction
+    from fmu_hinf.app.cli import main
+    (tmp_path / "bogus.fmu").write_text("not a zip")
+    assert main(["check", str(tmp_path / "bogus.fmu")]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3 and all(line.startswith("FAIL") for line in lines)
+    assert lines[1].endswith(f"{tmp_path / 'bogus.fmu'}: '{tmp_path / 'bogus.fmu'}' is not valid: not a ZIP archive")
+    assert "no errors reported" not in "".join(lines)
+
+
+def test_check_names_each_file_by_its_path_so_files_of_one_name_are_told_apart(built, ssp):
+    from fmu_hinf.interop.conformance import check
+    controllers = [built[name]["controller"] for name in ("example1", "example2")]
+    targets = {result.target for path in [*controllers, ssp] for result in check(path)}
+    assert {str(path) for path in controllers} <= targets
+    assert f"{ssp}:resources/HybridHinfController.fmu" in targets
+    assert all(f" {result.target}: " in result.line() for result in check(controllers[0]))
+
+
 def test_check_cli_exit_status(built, capsys):
     from fmu_hinf.app.cli import main
     assert main(["check", str(built["example1"]["plant"])]) == 0

@@ -20,7 +20,8 @@ SMOKE_STEPS = 10
 
 @dataclass(frozen=True)
 class Check:
-    """One check on one file."""
+    """One check on one file; ``target`` is the file as the user named it (an FMU inside an SSP:
+    ``package.ssp:resources/Model.fmu``), so that files of the same name in different folders are told apart."""
 
     name: str
     target: str
@@ -31,30 +32,32 @@ class Check:
         return f"{'PASS' if self.passed else 'FAIL'}  {self.name:22s} {self.target}: {self.detail}"
 
 
-def _validate(path: Path) -> Check:
+def _validate(path: Path, label: str) -> Check:
     from fmpy.validation import validate_fmu
     try:
         problems = validate_fmu(str(path))
     except Exception as exc:  # noqa: BLE001 - a file fmpy cannot even read is a failed check
-        return Check("validate_fmu", path.name, False, f"cannot be read: {exc}")
-    return Check("validate_fmu", path.name, not problems, "; ".join(problems) if problems else "no problems")
+        return Check("validate_fmu", label, False, f"cannot be read: {exc}")
+    return Check("validate_fmu", label, not problems, "; ".join(problems) if problems else "no problems")
 
 
-def _fmutool(path: Path) -> Check:
+def _fmutool(path: Path, label: str) -> Check:
     executable = shutil.which("fmutool")
     if executable is None:
-        return Check("fmutool -check", path.name, False, "fmutool not found (pip install fmu-manipulation-toolbox)")
+        return Check("fmutool -check", label, False, "fmutool not found (pip install fmu-manipulation-toolbox)")
     result = subprocess.run([executable, "-input", str(path), "-check"], capture_output=True, text=True, timeout=300)
-    output = result.stdout + result.stderr
-    # fmutool exits 0 even when it finds errors: read its ERROR lines
-    errors = [line.split("|", 1)[-1].strip() for line in output.splitlines() if line.startswith("ERROR")]
-    passed = result.returncode == 0 and not errors
-    verdict = next((line.split("|", 1)[-1].strip() for line in output.splitlines() if "compliant with" in line),
-                   "no errors reported")
-    return Check("fmutool -check", path.name, passed, "; ".join(errors) if errors else verdict)
+    lines = [line.split("|", 1) for line in (result.stdout + result.stderr).splitlines() if "|" in line]
+    # fmutool exits 0 even when it finds errors, and an FMU it cannot read is a CRITICAL line: read both
+    errors = [text.strip() for level, text in lines if level.strip() in ("ERROR", "CRITICAL")]
+    if result.returncode != 0 and not errors:
+        errors = [f"fmutool ended with status {result.returncode}"]
+    if errors:
+        return Check("fmutool -check", label, False, "; ".join(errors))
+    verdict = next((text.strip() for _, text in lines if "compliant with" in text), "no errors reported")
+    return Check("fmutool -check", label, True, verdict)
 
 
-def _smoke_fmu(path: Path) -> Check:
+def _smoke_fmu(path: Path, label: str) -> Check:
     from fmpy import read_model_description, simulate_fmu
     try:
         description = read_model_description(str(path))
@@ -64,13 +67,15 @@ def _smoke_fmu(path: Path) -> Check:
         result = simulate_fmu(str(path), start_time=start, stop_time=start + SMOKE_STEPS * step, step_size=step,
                               output_interval=step)
     except Exception as exc:  # noqa: BLE001 - any failure of the smoke run is the finding
-        return Check("smoke co-simulation", path.name, False, str(exc).splitlines()[0])
-    return Check("smoke co-simulation", path.name, True, f"{len(result)} output points in fmpy")
+        return Check("smoke co-simulation", label, False, str(exc).splitlines()[0])
+    return Check("smoke co-simulation", label, True, f"{len(result)} output points in fmpy")
 
 
-def check_fmu(path) -> list[Check]:
+def check_fmu(path, label: str | None = None) -> list[Check]:
+    """validate_fmu, fmutool -check and a smoke run of one FMU (``label``: how the lines name it)."""
     path = Path(path)
-    return [_validate(path), _fmutool(path), _smoke_fmu(path)]
+    label = str(path) if label is None else label
+    return [_validate(path, label), _fmutool(path, label), _smoke_fmu(path, label)]
 
 
 def check_ssp(path) -> list[Check]:
@@ -81,23 +86,23 @@ def check_ssp(path) -> list[Check]:
     try:
         ssd = read_ssd(str(path))
     except Exception as exc:  # noqa: BLE001
-        return [Check("read_ssd (schema)", path.name, False, str(exc).splitlines()[0])]
-    checks = [Check("read_ssd (schema)", path.name, True,
+        return [Check("read_ssd (schema)", str(path), False, str(exc).splitlines()[0])]
+    checks = [Check("read_ssd (schema)", str(path), True,
                     f"{len(ssd.system.elements)} components, {len(ssd.system.connections)} connections")]
     with tempfile.TemporaryDirectory(prefix="fmu_hinf_check_") as folder:
         with zipfile.ZipFile(path) as archive:
             for name in archive.namelist():
                 if name.startswith("resources/") and name.endswith(".fmu"):
                     archive.extract(name, folder)
-                    checks += check_fmu(Path(folder) / name)
+                    checks += check_fmu(Path(folder) / name, f"{path}:{name}")
     try:
         import warnings
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             result = simulate_ssp(str(path), stop_time=SMOKE_STEPS * 0.01, step_size=0.01)
-        checks.append(Check("smoke co-simulation", path.name, True, f"{len(result)} points in fmpy.ssp.simulation"))
+        checks.append(Check("smoke co-simulation", str(path), True, f"{len(result)} points in fmpy.ssp.simulation"))
     except Exception as exc:  # noqa: BLE001
-        checks.append(Check("smoke co-simulation", path.name, False, str(exc).splitlines()[0]))
+        checks.append(Check("smoke co-simulation", str(path), False, str(exc).splitlines()[0]))
     return checks
 
 
@@ -111,4 +116,4 @@ def check(path) -> list[Check]:
         return check_ssp(path)
     if path.suffix == ".fmu":
         return check_fmu(path)
-    raise InputError("path", f"{path.name}: expected an .fmu or an .ssp file")
+    raise InputError("path", f"{path}: expected an .fmu or an .ssp file")
