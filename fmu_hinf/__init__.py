@@ -55,6 +55,7 @@ _PUBLIC = {
     "export_ssp": "interop.ssp",
     "FmuHinfError": "core.errors",
     "InputError": "core.errors",
+    "InfeasibleRho": "core.errors",
     "NumericalError": "core.errors",
     "CertificateError": "core.errors",
     "BuildError": "core.errors",

@@ -12,7 +12,7 @@ from fmu_hinf.analysis.engine import simulate
 from fmu_hinf.analysis.montecarlo import run_monte_carlo
 from fmu_hinf.app.scenario_files import scenario_from_dict, scenario_to_dict
 from fmu_hinf.core.adaptation import CALIBRATING, MONITORING, AdaptationOptions, detection_threshold, window_statistics
-from fmu_hinf.core.errors import BuildError, InputError
+from fmu_hinf.core.errors import InputError
 from fmu_hinf.core.signals import parse_signal
 from fmu_hinf.dynamics.sde import ReferenceSchedule
 from fmu_hinf.fmu.interface import CONTROLLER, REFERENCE, dimensions
@@ -294,9 +294,9 @@ def test_fmus_without_changes_or_adaptation_have_none_of_their_variables():
 
 def test_the_native_fmus_refuse_what_they_do_not_implement(example4, adapting):
     from fmu_hinf.fmu.native import check_supported
-    with pytest.raises(BuildError, match="reference.changes"):
+    with pytest.raises(InputError, match="reference.changes"):
         check_supported(example4)
-    with pytest.raises(BuildError, match="adaptation.enabled"):
+    with pytest.raises(InputError, match="adaptation.enabled"):
         check_supported(load_scenario("example1").replace(adapt=True))
 
 

@@ -54,7 +54,7 @@ def test_design_with_the_lmi_route_and_logm(capsys):
 def test_bad_input_is_one_line_on_stderr_with_status_2(capsys):
     assert main(["design", "example1", "--rho", "0.5"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "rho:" in err and "smallest feasible ρ is 0.740278" in err
+    assert err.count("\n") == 1 and "rho:" in err and "the smallest ρ both stages meet is 0.740291" in err
     assert "Traceback" not in err
 
 

@@ -217,7 +217,7 @@ def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_
                 unit.do_step(times[k], times[k + 1] - times[k])
         assert info.value.status == ERROR
         text = unit.messages[-1].text
-        assert "smallest feasible ρ is 0.740278" in text
+        assert "Theorem 2 meets every ρ above 0.740278; the smallest ρ both stages meet is 0.740291" in text
         # the Python-source FMUs add the traceback of the exception (the native ones have none)
         assert ("Traceback" in text) == (every_variant["example1"].variant == "python")
         assert times[k] == scenario.tN

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fmu_hinf.synthesis.pipeline import design_scenario
-from fmu_hinf.core.errors import InputError
+from fmu_hinf.core.errors import InfeasibleRho, InputError
 from fmu_hinf.app.scenario_files import load_scenario, scenario_from_dict, scenario_to_dict
 
 
@@ -86,9 +86,20 @@ def test_rho_not_positive(base):
 
 
 def test_infeasible_rho_names_the_smallest_feasible_one():
-    with pytest.raises(InputError, match=r"smallest feasible ρ is 0\.22829\d") as info:
+    with pytest.raises(InputError, match=r"Theorem 2 meets every ρ above 0\.22829\d; the smallest ρ both stages meet is ") as info:
         design_scenario(load_scenario("example2"), rho=0.2)
     assert info.value.field == "rho"
+
+
+def test_the_smallest_rho_an_infeasible_design_names_is_one_both_stages_meet_as_typed():
+    # it named Theorem 2's 0.740278 on Example 1, where Theorem 3 then failed (its best gain attains 0.7402903)
+    scenario = load_scenario("example1")
+    for rho in (0.5, 0.740278, 0.74029):
+        with pytest.raises(InfeasibleRho, match="the smallest ρ both stages meet is 0.740291$") as info:
+            design_scenario(scenario, rho=rho)
+        assert info.value.field == "rho" and info.value.smallest == 0.740291
+    design = design_scenario(scenario, rho=0.740291)
+    assert design.stage2.certificate.passed and design.stage3.certificate.passed
 
 
 def test_stage_times_out_of_order(base):

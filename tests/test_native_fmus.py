@@ -21,7 +21,7 @@ from fmpy import read_model_description, simulate_fmu
 from conftest import EXAMPLES, NATIVE
 from fmu_hinf.analysis.engine import simulate
 from fmu_hinf.app.scenario_files import scenario_from_dict, scenario_to_dict
-from fmu_hinf.core.errors import BuildError, CosimulationError
+from fmu_hinf.core.errors import CosimulationError, InputError
 from fmu_hinf.cosim.master import Master, run_cosimulation
 from fmu_hinf.cosim.unit import Unit
 from fmu_hinf.fmu.build import build_fmus, validate
@@ -287,7 +287,7 @@ def test_a_plant_beyond_the_size_limit_is_refused_before_anything_is_compiled(sc
     data["observation"]["Xr"] = np.outer(np.linspace(1, 2, n), np.exp(-times)).tolist()
     data["paper"] = {}
     scenario = scenario_from_dict(data)
-    with pytest.raises(BuildError) as info:
+    with pytest.raises(InputError) as info:
         build_fmus(scenario, tmp_path, native=True)
     assert str(info.value).startswith(f"plant.A: the native FMUs take n <= {STATE_LIMIT} states")
     assert not any(tmp_path.iterdir())

@@ -87,7 +87,7 @@ def test_infeasible_grid_point_is_a_row_with_its_reason(scenarios):
     failed, feasible = rows[:2], rows[2:]
     for row in failed:
         assert row["feasible"] is False and row["rho"] == 0.05
-        assert "infeasible" in row["reason"] and "smallest feasible" in row["reason"]
+        assert "infeasible" in row["reason"] and "the smallest ρ both stages meet is 0.740291" in row["reason"]
         assert all(math.isnan(row[name]) for name in MEASURES)
     for row in feasible:
         assert row["feasible"] is True and row["reason"] == ""

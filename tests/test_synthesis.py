@@ -40,13 +40,13 @@ def test_both_routes_give_the_same_certified_P_at_the_scenario_rho(systems, name
 
 
 def test_infeasible_rho_states_the_smallest_feasible_rho(systems):
-    with pytest.raises(InputError, match=r"smallest feasible ρ is 0\.7402") as info:
+    with pytest.raises(InputError, match=r"Theorem 2 meets every ρ above 0\.7402") as info:
         synthesize_theorem2(systems["example1"], 0.5)
     assert info.value.field == "rho"
 
 
 def test_lmi_route_reports_infeasibility_the_same_way(systems):
-    with pytest.raises(InputError, match="smallest feasible ρ is 0.7402") as info:
+    with pytest.raises(InputError, match="Theorem 2 meets every ρ above 0.7402") as info:
         synthesize_theorem2(systems["example1"], 0.5, method="lmi")
     assert info.value.field == "rho"
 

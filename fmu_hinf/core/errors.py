@@ -45,6 +45,24 @@ class InputError(FmuHinfError, ValueError):
         return (type(self), (self.field, self.reason))
 
 
+class InfeasibleRho(InputError):
+    """ρ is below what a stage of the design attains; ``smallest`` is the lowest ρ that stage was found to meet.
+
+    Examples
+    --------
+    >>> error = InfeasibleRho("ρ = 0.5 is infeasible for Theorem 2", 0.74)
+    >>> error.field, error.smallest, isinstance(error, InputError)
+    ('rho', 0.74, True)
+    """
+
+    def __init__(self, reason: str, smallest: float):
+        self.smallest = smallest
+        super().__init__("rho", reason)
+
+    def __reduce__(self):
+        return (type(self), (self.reason, self.smallest))
+
+
 class NumericalError(FmuHinfError, ArithmeticError):
     """A computation failed, or its result failed the check made on it."""
 

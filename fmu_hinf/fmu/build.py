@@ -40,7 +40,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from ..core.errors import BuildError
+from ..core.errors import BuildError, InputError
 from ..core.folders import removed_if_left_empty
 from ..core.scenario import Scenario
 from .archive import rewrite_archive
@@ -218,12 +218,12 @@ def variant_name(*, native: bool = False, fmi: int = 2, plain: bool = False) -> 
     """``python``, ``python-plain``, ``native-fmi2`` or ``native-fmi3``: which kind of FMUs a build makes."""
     if native:
         if plain:
-            raise BuildError("plain: --plain keeps pythonfmu's binary alone; it does not apply to native FMUs")
+            raise InputError("plain", "--plain keeps pythonfmu's binary alone; it does not apply to native FMUs")
         if fmi not in FMI_VERSIONS:
-            raise BuildError(f"fmi: FMI version {fmi!r} is not one of {', '.join(map(str, FMI_VERSIONS))}")
+            raise InputError("fmi", f"FMI version {fmi!r} is not one of {', '.join(map(str, FMI_VERSIONS))}")
         return f"native-fmi{fmi}"
     if fmi != 2:
-        raise BuildError("fmi: the Python-source FMUs are FMI 2.0; build native FMUs for FMI 3.0")
+        raise InputError("fmi", "the Python-source FMUs are FMI 2.0; build native FMUs for FMI 3.0")
     return "python-plain" if plain else "python"
 
 
@@ -241,8 +241,8 @@ def _check_owner(folder: Path, scenario: Scenario) -> None:
     except (OSError, ValueError, AttributeError):
         return
     if owner and scenario.source and owner != scenario.source:
-        raise BuildError(f"fmus: {folder} holds the FMUs of another scenario ({owner}); choose another folder, "
-                         f"or remove that one")
+        raise InputError("fmus", f"{folder} holds the FMUs of another scenario ({owner}); choose another folder, "
+                                 f"or remove that one")
 
 
 def _digest(role: str, config: dict, variant: str) -> str:
@@ -350,7 +350,7 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
     variant = variant_name(native=native, fmi=fmi, plain=plain)
     folder = Path(folder) if folder is not None else default_folder(scenario, variant)
     if folder.exists() and not folder.is_dir():
-        raise BuildError(f"fmus: {folder} is a file, not a folder")
+        raise InputError("fmus", f"{folder} is a file, not a folder")
     _check_owner(folder, scenario)
     with removed_if_left_empty(folder):
         folder.mkdir(parents=True, exist_ok=True)

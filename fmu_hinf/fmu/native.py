@@ -31,7 +31,7 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
-from ..core.errors import BuildError
+from ..core.errors import BuildError, InputError
 from ..core.options import CHOICES
 from ..core.validation import LARGEST
 from .archive import write_archive
@@ -348,15 +348,15 @@ def source_files(role: str, fmi: int) -> list[str]:
 
 
 def check_supported(scenario) -> None:
-    """Refuse, by field, a scenario the native FMUs do not implement."""
+    """Refuse, by field (an :class:`InputError`), a scenario the native FMUs do not implement."""
     if scenario.changes:
-        raise BuildError("reference.changes: the native FMUs simulate one reference after tN; use the Python-source "
-                         "FMUs for a reference that changes")
+        raise InputError("reference.changes", "the native FMUs simulate one reference after tN; use the "
+                                              "Python-source FMUs for a reference that changes")
     if scenario.adaptation.enabled:
-        raise BuildError("adaptation.enabled: the native controller does not adapt; use the Python-source FMUs")
+        raise InputError("adaptation.enabled", "the native controller does not adapt; use the Python-source FMUs")
     if scenario.n > STATE_LIMIT:
-        raise BuildError(f"plant.A: the native FMUs take n <= {STATE_LIMIT} states (the controller's augmented "
-                         f"system is 2n), got n = {scenario.n}; use the Python-source FMUs")
+        raise InputError("plant.A", f"the native FMUs take n <= {STATE_LIMIT} states (the controller's augmented "
+                                    f"system is 2n), got n = {scenario.n}; use the Python-source FMUs")
 
 
 def write_sources(role: str, scenario, fmi: int, folder: Path, token: str) -> list[str]:
@@ -448,7 +448,7 @@ def build_native_fmu(role: str, scenario, fmi: int, work: Path, unique: str, des
     ``unique`` (the FMU's digest) makes its GUID / instantiation token.
     """
     if fmi not in FMI_VERSIONS:
-        raise BuildError(f"fmi: FMI version {fmi} is not one of {FMI_VERSIONS}")
+        raise InputError("fmi", f"FMI version {fmi} is not one of {FMI_VERSIONS}")
     check_supported(scenario)
     interface = INTERFACES[role]
     identifier = interface.model_identifier

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.errors import InputError
+from ..core.errors import InfeasibleRho, InputError
 from ..core.options import DEFAULT_MARGIN, METHOD, THEOREM3
 from ..core.systems import AugmentedSystem
 from .certificates import Certificate, certify_theorem3
@@ -413,8 +413,8 @@ def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str =
 
     rho_K3 = oracle.value(K3)
     if rho_K3 > rho:
-        raise InputError("rho", f"ρ = {rho:.6g} is infeasible for Theorem 3 ({objective}): the best error-feedback "
-                                f"gain found attains ρ = {rho_K3:.6g}")
+        raise InfeasibleRho(f"ρ = {rho:.6g} is infeasible for Theorem 3 ({objective}): the best error-feedback gain "
+                            f"found attains ρ = {rho_K3:.6g}", rho_K3)
     P3 = fixed_gain_lyapunov(system, K3, rho, effort=effort, method=method, margin=margin)
     certificate = certify_theorem3(system, P3, K3, rho)
     epsilon = margin * float(np.linalg.norm(system.theorem3(K3, effort=effort).Q, 2))

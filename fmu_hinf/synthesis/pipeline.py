@@ -7,12 +7,13 @@ have been checked.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.errors import InputError
+from ..core.errors import InfeasibleRho, InputError
 from ..core.estimation import Estimate, estimate
 from ..core.options import DesignOptions
 from ..core.scenario import Scenario
@@ -133,22 +134,63 @@ def design_from_samples(plant: Plant, B3, Q, R, rho: float, times, samples, opti
     return _designed(est, plant, B3, Q, R, rho, options, with_rho_min, {"estimation": time.perf_counter() - started})
 
 
-def _designed(est: Estimate, plant: Plant, B3, Q, R, rho: float, options: DesignOptions, with_rho_min: bool,
-              clock: dict) -> Design:
-    """Theorems 2 and 3 on the augmented system of an estimate (``clock``: the wall times so far)."""
+SETTLE_ROUNDS = 4
+"""How many levels :func:`_smallest_for_both` tries: Theorem 3's best gain starts from K2, which moves with ρ."""
+
+
+def _stages(system: AugmentedSystem, rho: float, options: DesignOptions, clock: dict):
+    """Theorem 2, then Theorem 3 from its K2, at level ρ."""
     started = time.perf_counter()
-    system = AugmentedSystem(plant, est.Ar_hat, B3, Q, R, discount=options.discount)
     stage2 = synthesize_theorem2(system, rho, method=options.method, margin=options.margin)
     clock["theorem2"] = time.perf_counter() - started
+    started = time.perf_counter()
+    stage3 = synthesize_theorem3(system, rho, objective=options.theorem3, method=options.method, K2=stage2.K2,
+                                 margin=options.margin)
+    clock["theorem3"] = time.perf_counter() - started
+    return stage2, stage3
+
+
+def _rounded_up(value: float, digits: int = 6) -> float:
+    """``value`` rounded up to ``digits`` significant digits: the level a message gives is one that works as
+    typed."""
+    scale = 10.0 ** (digits - 1 - math.floor(math.log10(value)))
+    return math.ceil(value * scale) / scale
+
+
+def _smallest_for_both(system: AugmentedSystem, options: DesignOptions, first: InfeasibleRho) -> InfeasibleRho:
+    """The infeasibility of a stage, restated with the smallest ρ (to six digits) that both stages meet.
+
+    From the level the failing stage was found to meet, each round designs both stages; a stage that fails says
+    what it meets, which becomes the next level. A level that passes is what the message gives.
+    """
+    level = first.smallest
+    for _ in range(SETTLE_ROUNDS):
+        level = _rounded_up(level)
+        try:
+            _stages(system, level, options, {})
+        except InfeasibleRho as again:
+            level = max(again.smallest, level * (1 + 1e-6))
+            continue
+        return InfeasibleRho(f"{first.reason}; the smallest ρ both stages meet is {level:.6g}", level)
+    return InfeasibleRho(f"{first.reason}; no ρ up to {level:.6g} was found that both stages meet", level)
+
+
+def _designed(est: Estimate, plant: Plant, B3, Q, R, rho: float, options: DesignOptions, with_rho_min: bool,
+              clock: dict) -> Design:
+    """Theorems 2 and 3 on the augmented system of an estimate (``clock``: the wall times so far).
+
+    An infeasible ρ is refused with the smallest ρ both stages meet, not the smallest of Theorem 2 alone.
+    """
+    system = AugmentedSystem(plant, est.Ar_hat, B3, Q, R, discount=options.discount)
+    try:
+        stage2, stage3 = _stages(system, rho, options, clock)
+    except InfeasibleRho as infeasible:
+        raise _smallest_for_both(system, options, infeasible) from None
     rho_min = None
     if with_rho_min:
         started = time.perf_counter()
         rho_min = min_rho_theorem2(system, method=options.method, margin=options.margin, rho_start=rho)
         clock["rho_min"] = time.perf_counter() - started
-    started = time.perf_counter()
-    stage3 = synthesize_theorem3(system, rho, objective=options.theorem3, method=options.method, K2=stage2.K2,
-                                 margin=options.margin)
-    clock["theorem3"] = time.perf_counter() - started
     return Design(est, system, stage2, stage3, rho_min, options, clock)
 
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.errors import InputError
+from ..core.errors import InfeasibleRho, InputError
 from ..core.validation import as_positive
 from ..core.options import DEFAULT_MARGIN, METHOD
 from ..core.systems import AugmentedSystem
@@ -97,18 +97,20 @@ def synthesize_theorem2(system: AugmentedSystem, rho: float, *, method: str = "r
 
     Raises
     ------
+    InfeasibleRho
+        When ρ is infeasible (the message and ``smallest`` give the smallest
+        ρ Theorem 2 meets).
     InputError
-        On ``rho`` when ρ is infeasible (the message states the smallest
-        feasible ρ), on ``Ar_hat`` when Âr is not Hurwitz, on ``design.method``.
+        On ``Ar_hat`` when Âr is not Hurwitz, on ``design.method``.
     """
     METHOD.check(method)
     rho = as_positive("rho", rho)
     check_reference_hurwitz(system)
 
-    def infeasible(reason: str) -> InputError:
+    def infeasible(reason: str) -> InfeasibleRho:
         smallest = min_rho_theorem2(system, method=method, margin=margin, rho_start=max(rho, 1e-3))
-        return InputError("rho", f"ρ = {rho:.6g} is infeasible for Theorem 2 ({reason}); "
-                                 f"the smallest feasible ρ is {smallest:.6g} (any ρ above it works)")
+        return InfeasibleRho(f"ρ = {rho:.6g} is infeasible for Theorem 2 ({reason}); Theorem 2 meets every ρ above "
+                             f"{smallest:.6g}", smallest)
 
     if method == "lmi":
         from .lmi import LmiFailure, theorem2_lmi
