@@ -103,3 +103,16 @@ def test_library_functions_name_a_scenario_given_by_name():
     with pytest.raises(errors.InputError, match="expected a Scenario") as info:
         fmu_hinf.simulate("example1")
     assert info.value.field == "scenario"
+
+
+def test_the_quick_subset_holds_no_doctest_that_builds_fmus():
+    # the doctests of build.py, master.py and ssp.py built FMUs inside `-m "not slow"`
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-m", "not slow", "fmu_hinf"],
+                          cwd=root, capture_output=True, text=True, timeout=300)
+    collected = [line for line in done.stdout.splitlines() if "::" in line]
+    assert collected and not any(name in line for line in collected
+                                 for name in ("build.build_fmus", "master.run_cosimulation", "ssp.export_ssp"))
+    everything = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "fmu_hinf/fmu/build.py"],
+                                cwd=root, capture_output=True, text=True, timeout=300)
+    assert "fmu_hinf.fmu.build.build_fmus" in everything.stdout  # still in the full suite

@@ -116,6 +116,7 @@ def test_resume_refuses_the_table_of_another_sweep(scenarios, tmp_path):
     assert info.value.field == "resume" and "another sweep" in info.value.reason
 
 
+@pytest.mark.slow
 def test_a_copied_scenario_file_keeps_out_of_the_builtins_folders(tmp_path):
     # a copy of example1.toml keeps name = "example1"; it used to write into results/example1 and fmu-build/example1
     shutil.copyfile(BUILTIN_FOLDER / "example1.toml", tmp_path / "mine.toml")
@@ -135,6 +136,7 @@ def test_a_copied_scenario_file_keeps_out_of_the_builtins_folders(tmp_path):
     assert "output: results/example1 holds the results of another scenario (built-in example1)" in refused.stderr
 
 
+@pytest.mark.slow
 def test_a_run_owns_its_folder_and_a_rerun_without_plots_leaves_no_old_figures(tmp_path):
     for plots in ([], ["--no-plots"]):
         done = subprocess.run(CLI + ["run", "example1", "--native", "-o", "out"] + plots, cwd=tmp_path,
