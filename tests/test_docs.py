@@ -115,3 +115,24 @@ def test_the_native_fmu_recipes_compile_an_fmu_and_run_your_plant_in_ecos(built_
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     header = (tmp_path / "loop.csv").read_text().splitlines()[0]
     assert "plant::position[REAL]" in header and "controller::stage[INT]" in header
+
+
+SUPERSCRIPTS = str.maketrans("⁰¹²³⁴⁵⁶⁷⁸⁹⁻", "0123456789-")
+
+
+def test_the_stage_error_table_of_the_performance_page_is_what_its_script_prints():
+    # the page said 0.08043 for Example 2's stage 3 where the script gives 0.08015
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "stage_errors.py")], capture_output=True, text=True,
+                          timeout=600, check=True)
+    printed = {line.split()[0]: re.findall(r"(\S+) ± (\S+)", line) for line in done.stdout.splitlines()
+               if line.startswith("example") and line.rstrip().endswith(("yes", "NO"))}
+    page = (ROOT / "docs" / "performance.md").read_text(encoding="utf-8")
+    table = page[page.index("`python tools/stage_errors.py`"):].split("\n\n")[1]
+    documented = {}
+    for row in table.splitlines()[2:]:
+        cells = [cell.strip() for cell in row.strip("|").split("|")]
+        documented[cells[0]] = [tuple(re.sub(r"(\d)·10(-?\d+)", r"\1e\2", part.translate(SUPERSCRIPTS)).split(" ± "))
+                                for part in cells[1:]]
+    normalise = lambda pairs: [(float(a), float(b)) for a, b in pairs]  # noqa: E731
+    assert {name: normalise(cells) for name, cells in documented.items()} == \
+        {name: normalise(cells) for name, cells in printed.items()}
