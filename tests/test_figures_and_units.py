@@ -174,3 +174,52 @@ def test_a_jacobi_run_says_why_its_stage_rms_and_the_forks_differ(built, tmp_pat
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "(jacobi: the controller answers the previous point's inputs" in result.stdout
+
+
+MIXED = {"x": ["m", "m", "m", "m/s", "m/s", "m/s"], "u": "N"}
+
+
+def test_a_list_of_units_gives_each_component_its_own_and_a_string_still_means_all(scenarios, tmp_path):
+    # `x = "m"` labelled Example 3's velocities in metres, and a list was refused
+    from fmu_hinf.app.scenario_files import scenario_from_dict, scenario_to_dict
+    scenario = scenarios["example3"].replace(units=MIXED)
+    units = csv_units(scenario)
+    assert [units[f"x[{i}]"] for i in range(1, 7)] == MIXED["x"]
+    assert units["xr[4]"] == units["e[6]"] == "m/s" and units["u[1]"] == units["u[2]"] == "N"
+    assert scenario_from_dict(scenario_to_dict(scenario)).units == {"x": tuple(MIXED["x"]), "u": "N"}
+    from fmu_hinf.core.errors import InputError
+    with pytest.raises(InputError, match="units.x: a list gives one unit per component: x has 6, the list 2"):
+        scenarios["example3"].replace(units={"x": ["m", "m/s"]})
+    with pytest.raises(InputError, match="units.u: must be a unit name"):
+        scenarios["example3"].replace(units={"u": ["N", 3]})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("native, fmi", [(False, 2), (True, 2), (True, 3)])
+def test_per_component_units_reach_the_fmu_variables(scenarios, tmp_path, native, fmi):
+    built = build_fmus(scenarios["example3"].replace(units=MIXED), tmp_path / "fmus", native=native, fmi=fmi)
+    definitions, variables = declared_units(built["plant"])
+    if fmi == 2:
+        assert [variables[f"x[{i}]"] for i in range(1, 7)] == MIXED["x"] and variables["u[2]"] == "N"
+        assert definitions["m/s"] == {"m": "1", "s": "-1"}
+    else:  # an FMI 3.0 array has one unit: given where the elements share it
+        assert variables["x"] is None and variables["u"] == "N"
+    assert validate(built["plant"]) == []
+
+
+def test_the_figures_label_each_component_with_its_own_unit(scenarios):
+    scenario = scenarios["example3"].replace(units=MIXED)
+    assert [figures.label(f"component {i + 1}", scenario, "x", i) for i in (0, 3)] == ["component 1 [m]",
+                                                                                      "component 4 [m/s]"]
+    assert figures.label("|e|", scenario, "e") == "|e|"  # no one unit for the norm of mixed components
+    assert figures.label("u", scenario) == "u [N]"
+
+
+def test_a_built_in_name_wins_over_a_folder_of_that_name_in_the_working_folder(tmp_path, monkeypatch):
+    from fmu_hinf.app.scenario_files import load_scenario
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "example4").mkdir()  # a results folder of a user's, say
+    assert load_scenario("example4").source == "built-in example4"
+    from fmu_hinf.core.errors import InputError
+    with pytest.raises(InputError, match="'./example4' is a folder; give a scenario file"):
+        load_scenario("./example4")

@@ -32,8 +32,9 @@ def _colour(k: int):
     return colormaps["tab10"](k % 10)
 
 
-def label(symbol: str, scenario: Scenario, signal: str | None = None) -> str:
-    """An axis label with the unit of ``signal`` (default: the symbol's own), ``"x [m]"`` or just ``"x"``.
+def label(symbol: str, scenario: Scenario, signal: str | None = None, component: int | None = None) -> str:
+    """An axis or legend label with the unit of ``signal`` (default: the symbol's own) — of its ``component``
+    (0-based) when given, else the unit its components share —, ``"x [m]"`` or just ``"x"``.
 
     Examples
     --------
@@ -41,9 +42,19 @@ def label(symbol: str, scenario: Scenario, signal: str | None = None) -> str:
     >>> scenario = load_scenario("example1").replace(units={"x": "m"})
     >>> label("|e|", scenario, "e"), label("u", scenario)
     ('|e| [m]', 'u')
+    >>> moving = load_scenario("example3").replace(units={"x": ["m"] * 3 + ["m/s"] * 3})
+    >>> label("component 4", moving, "x", 3), label("|e|", moving, "e")
+    ('component 4 [m/s]', '|e|')
     """
-    unit = scenario.unit(signal or symbol)
+    unit = scenario.unit(signal or symbol, component)
     return f"{symbol} [{unit}]" if unit else symbol
+
+
+def _component_label(signal: str, k: int, scenario: Scenario) -> str | None:
+    """A legend entry ``u[2] [N]``: with the component's unit where the components' units differ (the axis then
+    carries none), without where they share it (the axis does)."""
+    name = f"{signal}[{k + 1}]"
+    return name if scenario.unit(signal) else label(name, scenario, signal, k)
 
 
 MARKS = {"change": ("#b2182b", "--"), "re-design": ("#1a9850", "-."), "refused": ("#7f3b08", ":")}
@@ -130,7 +141,8 @@ def write_figures(folder, result: Cosimulation, scenario: Scenario, *, error_sca
     figure, axis = plt.subplots(figsize=(9, 4))
     _time_axis(axis, tr, scenario)
     for k in range(tr.u.shape[1]):
-        axis.step(tr.t, np.r_[tr.u[:, k], tr.u[-1, k]], where="post", color=_colour(k), label=f"u[{k + 1}]")
+        axis.step(tr.t, np.r_[tr.u[:, k], tr.u[-1, k]], where="post", color=_colour(k),
+                  label=_component_label("u", k, scenario))
     axis.set(ylabel=label("u", scenario), title=f"control — {title}")
     _legend(axis)
     files["control"] = _save(figure, folder / "control.png")
@@ -142,7 +154,7 @@ def write_figures(folder, result: Cosimulation, scenario: Scenario, *, error_sca
         axis.plot(tr.t, tr.x[:, i], color=_colour(i), label=f"x[{i + 1}]")
         axis.plot(tr.t, tr.xr[:, i], "--", color=_colour(i), alpha=0.8, label=f"xr[{i + 1}]")
         axis.plot(scenario.times, scenario.Xr[i], "o", color="k", markersize=3, label="observed samples")
-        axis.set_ylabel(label(f"component {i + 1}", scenario, "x"))
+        axis.set_ylabel(label(f"component {i + 1}", scenario, "x", i))
         _legend(axis)
         if i < n - 1:
             axis.set_xlabel("")
@@ -158,7 +170,7 @@ def write_figures(folder, result: Cosimulation, scenario: Scenario, *, error_sca
         size = scenario.disturbances[signal].size
         for k in range(size):
             top.step(tr.t[:-1], tr.v[:, offset + k], where="post", color=_colour(offset + k),
-                     label=label(f"{signal}[{k + 1}]", scenario, signal))
+                     label=label(f"{signal}[{k + 1}]", scenario, signal, k))
         offset += size
     top.set(ylabel="v", title=f"disturbances and Brownian motion — {title}")
     top.set_xlabel("")
@@ -210,7 +222,7 @@ def _fork_figure(plt, path: Path, scheduled, stay, scenario: Scenario, title: st
         for k in range(tr.u.shape[1]):
             steps = after[:-1]
             bottom.step(tr.t[:-1][steps], tr.u[steps, k], style, where="post", color=_colour(k),
-                        label=f"u[{k + 1}], {name}")
+                        label=f"{_component_label('u', k, scenario)}, {name}")
     top.set(ylabel=label("|e|", scenario, "e"),
             title=f"fork at T1 = {fork['T1']:g} s under the same noise: RMS ratio {fork['ratio_rms']:.3f} — {title}")
     top.set_xlabel("")

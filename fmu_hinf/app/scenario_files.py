@@ -225,7 +225,8 @@ def scenario_to_dict(scenario: Scenario) -> dict:
         "design": dataclasses.asdict(scenario.design),
         **({"adaptation": {key: value for key, value in dataclasses.asdict(scenario.adaptation).items()
                            if value is not None}} if scenario.adaptation != AdaptationOptions() else {}),
-        **({"units": dict(scenario.units)} if scenario.units else {}),
+        **({"units": {signal: unit if isinstance(unit, str) else list(unit) for signal, unit in scenario.units.items()}}
+           if scenario.units else {}),
         **({"paper": scenario.paper} if scenario.paper else {}),
     }
 
@@ -247,7 +248,8 @@ def load_scenario(name_or_path) -> Scenario:
     Parameters
     ----------
     name_or_path : str, Path or Scenario
-        A built-in name, a file, or a scenario (returned as it is).
+        A built-in name, a file, or a scenario (returned as it is). A built-in name is the built-in scenario
+        even where a file or folder of that name is in the working folder (``./example1`` names that one).
 
     Returns
     -------
@@ -269,8 +271,11 @@ def load_scenario(name_or_path) -> Scenario:
         return name_or_path
     text = str(name_or_path)
     path = Path(text)
-    if text in builtin_scenarios() and not path.exists():
+    if text in builtin_scenarios():
         return _load_file(BUILTIN_FOLDER / f"{text}.toml", f"{BUILT_IN}{text}")
+    if path.is_dir():
+        raise InputError("scenario", f"{text!r} is a folder; give a scenario file (.toml) or a built-in scenario "
+                                     f"({', '.join(builtin_scenarios())})")
     if not path.is_file():
         raise InputError("scenario", f"{text!r} is neither a built-in scenario ({', '.join(builtin_scenarios())}) "
                                      "nor an existing file")

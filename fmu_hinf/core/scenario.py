@@ -136,7 +136,8 @@ class Scenario:
                                          f"steps; at most {MAX_STEPS:,} (every run keeps every step)")
         SCHEME.check(self.scheme)
         set_("seed", as_seed("seed", self.seed))
-        set_("units", _checked_units(self.units))
+        set_("units", _checked_units(self.units, {"x": n, "u": self.plant.nu, "v1": self.plant.nv1,
+                                                   "v2": self.plant.nv2, "v3": self.B3.shape[1]}))
         if not isinstance(self.design, DesignOptions):
             raise InputError("design", f"must be DesignOptions, got {type(self.design).__name__}")
         expected = dict(zip(SIGNALS, (self.plant.nv1, self.plant.nv2, self.B3.shape[1])))
@@ -188,15 +189,31 @@ class Scenario:
             return Path(self.source).stem
         return self.name
 
-    def unit(self, signal: str) -> str | None:
-        """The unit of a signal (``x``, ``xr``, ``e``, ``u``, ``v1`` …; ``v`` = [v1; v2; v3] when all three share
-        one), or None."""
+    def unit(self, signal: str, component: int | None = None) -> str | None:
+        """The unit of a signal (``x``, ``xr``, ``e``, ``u``, ``v1`` …, ``v`` = [v1; v2; v3]), or None.
+
+        ``component`` (0-based) asks for one component's; without it, the unit every component shares (None
+        when they differ).
+
+        Examples
+        --------
+        >>> from fmu_hinf import load_scenario
+        >>> scenario = load_scenario("example3").replace(units={"x": ["m"] * 3 + ["m/s"] * 3, "u": "N"})
+        >>> scenario.unit("e", 3), scenario.unit("x"), scenario.unit("u"), scenario.unit("u", 0)
+        ('m/s', None, 'N', 'N')
+        """
         if signal in ("xr", "e"):
             signal = "x"
         if signal == "v":
-            shared = {self.units.get(name) for name in SIGNALS}
-            return shared.pop() if len(shared) == 1 else None
-        return self.units.get(signal)
+            units = [self.unit(name, k) for name in SIGNALS for k in range(self.disturbances[name].size)]
+        else:
+            value = self.units.get(signal)
+            units = list(value) if isinstance(value, tuple) else None
+            if units is None:
+                return value
+        if component is not None:
+            return units[component]
+        return units[0] if units and len(set(units)) == 1 else None
 
     @property
     def t0(self) -> float:
@@ -257,14 +274,23 @@ class Scenario:
         return dataclasses.replace(self, **fields)
 
 
-def _checked_units(units) -> dict:
+def _checked_units(units, sizes: dict) -> dict:
+    """``{signal: unit}``, a unit being one name for every component or a tuple of one name per component."""
     if not isinstance(units, dict):
-        raise InputError("units", f"must be a table of signal = \"unit\", got {units!r}")
+        raise InputError("units", f"must be a table of signal = \"unit\" or [\"unit\", …], got {units!r}")
+    checked = {}
     for signal, unit in units.items():
         if signal not in UNIT_SIGNALS:
             raise InputError(f"units.{signal}", f"unknown signal; units may be given for {', '.join(UNIT_SIGNALS)} "
                                                 "(xr and e share the unit of x, time is in s)")
-        if not isinstance(unit, str) or not _UNIT_NAME.fullmatch(unit):
+        names = [unit] if isinstance(unit, str) else unit
+        if not isinstance(names, (list, tuple)) or not all(isinstance(name, str) and _UNIT_NAME.fullmatch(name)
+                                                           for name in names):
             raise InputError(f"units.{signal}", f"must be a unit name of 1 to 32 characters without spaces, quotes "
-                                                f"or <>&, got {unit!r}")
-    return dict(units)
+                                                f"or <>&, or a list of them, got {unit!r}")
+        if not isinstance(unit, str) and len(unit) != sizes[signal]:
+            raise InputError(f"units.{signal}", f"a list gives one unit per component: {signal} has "
+                                                f"{sizes[signal]}, the list {len(unit)} (a single name is the unit of "
+                                                f"every component)")
+        checked[signal] = unit if isinstance(unit, str) else tuple(unit)
+    return checked

@@ -23,10 +23,12 @@ def csv_columns(scenario: Scenario) -> list[str]:
 
 
 def csv_units(scenario: Scenario) -> dict[str, str]:
-    """``{column: unit}`` for the CSV's columns that have one: time in s, the signals as the scenario says."""
+    """``{column: unit}`` for the CSV's columns that have one: time in s, each signal's component as the scenario
+    says."""
     units = {"time": "s"}
     for column in csv_columns(scenario)[1:]:
-        unit = scenario.unit(column.split("[", 1)[0])
+        signal, _, index = column.partition("[")
+        unit = scenario.unit(signal, int(index.rstrip("]")) - 1 if index else None)
         if unit:
             units[column] = unit
     return units

@@ -80,7 +80,7 @@ def slave_configs(scenario: Scenario) -> dict:
         configs[role] = {"description": f"{interface.description} — scenario {title}",
                          "dimensions": dimensions(scenario), "default_experiment": experiment,
                          "start": {name: value.tolist() for name, value in starts.items()},
-                         "units": interface.units(scenario),
+                         "units": interface.element_units(scenario),
                          **(interface.resources(scenario) if interface.resources else {})}
     return configs
 

@@ -48,6 +48,9 @@ DIMENSIONS: dict[str, Callable] = {
 """The dimension names a variable's shape may use, and how a scenario fixes them (``changes``: the reference's
 changes; ``adaptive``: 1 for an adapting controller, else 0)."""
 
+SIGNAL_DIMENSIONS = {"x": "n", "xr": "n", "e": "n", "u": "nu", "v1": "nv1", "v2": "nv2", "v3": "nv3", "v": "nv"}
+"""The dimension that counts a signal's components (the axis of a variable along which its unit may change)."""
+
 FEATURES = {"changes": "with reference changes", "adaptive": "with adaptation"}
 """The dimensions a variable may require to be non-zero, and what that means for the FMU's variable list."""
 
@@ -148,9 +151,13 @@ class Variable:
     def dimensions(self, sizes: dict) -> tuple[int, ...]:
         return tuple(sizes[dimension] for dimension in self.shape)
 
-    def unit_in(self, scenario) -> str | None:
-        """The variable's unit in a scenario, or None."""
-        return self.unit or (scenario.unit(self.signal) if self.signal else None)
+    def unit_in(self, scenario, index: tuple = ()) -> str | None:
+        """The unit in a scenario of the element at ``index`` (the unit of its signal's component there), or,
+        without ``index``, the unit all its elements share; None when there is none (or they differ)."""
+        if self.unit or not self.signal:
+            return self.unit
+        component = index[self.shape.index(SIGNAL_DIMENSIONS[self.signal])] if index else None
+        return scenario.unit(self.signal, component)
 
 
 @dataclass(frozen=True)
@@ -199,8 +206,15 @@ class Interface:
         return any(v.depends_on for v in self.variables)
 
     def units(self, scenario) -> dict[str, str]:
-        """``{variable: unit}`` for the variables that have one in a scenario."""
+        """``{variable: unit}`` for the variables whose elements share one unit in a scenario (an FMI 3.0 array
+        has one unit)."""
         return {v.name: unit for v in self.variables_for(dimensions(scenario)) if (unit := v.unit_in(scenario))}
+
+    def element_units(self, scenario) -> dict[str, str]:
+        """``{element: unit}`` (``x[2]``: its component's unit) for every element that has one in a scenario."""
+        sizes = dimensions(scenario)
+        return {name: unit for v in self.variables_for(sizes) for name, index in element_names(v.name, v.dimensions(sizes))
+                if (unit := v.unit_in(scenario, index))}
 
     def start_values(self, scenario) -> dict:
         """The start value of every variable the scenario's FMU has, as arrays of the variable's shape."""

@@ -254,8 +254,9 @@ def _attributes(variable: Variable) -> dict:
 
 def model_description(interface: Interface, scenario, slots: list[Slot], starts: dict, token: str, fmi: int,
                       description: str, sources: list[str]) -> bytes:
-    """modelDescription.xml of a native FMU, FMI 2.0 (scalar variables) or FMI 3.0 (arrays)."""
-    units = interface.units(scenario)
+    """modelDescription.xml of a native FMU, FMI 2.0 (scalar variables, each with its component's unit) or FMI 3.0
+    (arrays: one unit per array, given where its elements share it)."""
+    units = interface.element_units(scenario) if fmi == 2 else interface.units(scenario)
     common = {"modelName": interface.model_identifier, "description": description,
               "generationTool": "fmu-hinf (native)",
               "generationDateAndTime": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
@@ -282,8 +283,8 @@ def model_description(interface: Interface, scenario, slots: list[Slot], starts:
                                         description=v.element_description(index), **_attributes(v))
                 positions[v.name].append(len(variables))
                 typed = ET.SubElement(element, v.type, start=_start_text(v, value))
-                if v.name in units:
-                    typed.set("unit", units[v.name])
+                if name in units:
+                    typed.set("unit", units[name])
         structure = ET.SubElement(root, "ModelStructure")
         outputs = ET.SubElement(structure, "Outputs")
         for slot in slots:

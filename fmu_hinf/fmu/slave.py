@@ -269,7 +269,7 @@ class GuardedSlave(Fmi2Slave):
             real = element.find("Real")
             if real is not None and real.get("start") is not None:
                 real.set("start", repr(float(variable.getter())))
-            unit = units.get(base_name(variable.name))
+            unit = units.get(variable.name)
             if real is not None and unit:
                 real.set("unit", unit)
         if units:  # FMI 2.0 orders UnitDefinitions right after the CoSimulation element
