@@ -116,3 +116,24 @@ def test_the_quick_subset_holds_no_doctest_that_builds_fmus():
     everything = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "fmu_hinf/fmu/build.py"],
                                 cwd=root, capture_output=True, text=True, timeout=300)
     assert "fmu_hinf.fmu.build.build_fmus" in everything.stdout  # still in the full suite
+
+
+def test_the_types_a_python_user_handles_are_exported_and_every_exception_is_under_the_root():
+    for name in ("Plant", "MonteCarlo", "Moments", "Cosimulation", "BuiltFmus", "ClosedLoop", "InfeasibleRho",
+                 "SamplingWarning", "monte_carlo_summary"):
+        assert name in fmu_hinf.__all__ and getattr(fmu_hinf, name) is not None, name
+    from fmu_hinf.app.sweep import _DesignFailed
+    from fmu_hinf.fmu.slave import Rejected
+    assert issubclass(Rejected, errors.FmuHinfError) and issubclass(_DesignFailed, errors.FmuHinfError)
+
+
+def test_a_bad_argument_of_a_public_function_is_an_input_error_naming_it(designs):
+    import numpy as np
+    from fmu_hinf.analysis.performance import star_sides
+    from fmu_hinf.synthesis.lyapunov import solve_generalized_lyapunov
+    with pytest.raises(errors.InputError) as info:
+        solve_generalized_lyapunov(-np.eye(2), np.zeros((2, 2)), np.eye(2), method="bogus")
+    assert info.value.field == "method"
+    with pytest.raises(errors.InputError) as info:
+        star_sides(np.zeros((5, 3)), 0.0, 1.0, 1, False)
+    assert info.value.field == "stage"

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..core.errors import InputError
 from ..core.vector_width import use_widest_vectors
 
 use_widest_vectors()  # before numba is imported: it reads its code-generation features once
@@ -533,11 +534,11 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     from .compiled_streams import stream_words
     from ..core.streams import BROWNIAN
     if not loop.deterministic:
-        raise ValueError("the compiled kernel needs one reference for all paths and known disturbances")
+        raise InputError("loop", "the compiled kernel needs one reference for all paths and known disturbances")
     n, nu = loop.n, loop.scenario.plant.nu
     unrolled = unrolled and generated(n)
     if (dW is None) == (streams is None) or (streams is not None and not unrolled):
-        raise ValueError("give the increments or, to a kernel that draws them, their streams")
+        raise InputError("dW", "give the increments or, to a kernel that draws them, their streams")
     threads = threads or numba.get_num_threads()
     steps = maps.h.size
     if streams is None:

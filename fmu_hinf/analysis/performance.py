@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.errors import NumericalError
+from ..core.errors import InputError, NumericalError
 
 QUANTITIES = ("abs_e", "e2", "eQe", "uRu", "v2")
 """The integrands, in the order of the first axis of every integral array here."""
@@ -89,7 +89,7 @@ def star_sides(integrals, zPz, rho: float, stage: int, effort: bool):
         Whether the stage-3 design is effort-weighted.
     """
     if stage not in (2, 3):
-        raise ValueError(f"(★) is stated for stages 2 and 3, not {stage}")
+        raise InputError("stage", f"(★) is stated for stages 2 and 3, not {stage}")
     column = stage - 1
     integrals = np.asarray(integrals)
     lhs = integrals[QUANTITIES.index("eQe"), ..., column]

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..core.errors import InputError
 from ..core.scenario import Scenario
 from ..core.signals import SIGNALS
 
@@ -189,7 +190,7 @@ def write_figures(folder, result: Cosimulation, scenario: Scenario, *, error_sca
 
 def _error_figure(plt, path: Path, tr, scenario: Scenario, title: str, scale: str, result: Cosimulation) -> str:
     if scale not in ERROR_SCALES:
-        raise ValueError(f"error_scale must be one of {ERROR_SCALES}, got {scale!r}")
+        raise InputError("error_scale", f"must be one of {', '.join(ERROR_SCALES)}, got {scale!r}")
     figure, axis = plt.subplots(figsize=(9, 4))
     _time_axis(axis, tr, scenario)
     magnitude = np.linalg.norm(tr.e, axis=1)

@@ -30,7 +30,7 @@ import numpy as np
 from ..analysis.performance import star_sides
 from ..analysis.trajectory import Trajectory
 from ..core import interrupts
-from ..core.errors import InputError
+from ..core.errors import FmuHinfError, InputError
 from ..core.jsonsafe import json_safe
 from ..core.scenario import Scenario
 from ..core.threads import single_threaded
@@ -302,7 +302,7 @@ def _client(cluster_or_address):
         raise InputError("scheduler", f"no dask scheduler answered at {cluster_or_address}: {error}") from None
 
 
-class _DesignFailed(Exception):
+class _DesignFailed(FmuHinfError):
     """The grid point has no design; its reason is the row's reason."""
 
 

@@ -30,6 +30,7 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variab
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+from ..core.errors import FmuHinfError
 from ..core.grid import same_time
 from ..core.options import CHOICES
 from ..core.validation import LARGEST
@@ -42,7 +43,7 @@ PHASE_TEXT = {"instantiated": "instantiated", "initialization": "in initializati
               "terminated": "terminated"}
 
 
-class Rejected(Exception):
+class Rejected(FmuHinfError):
     """A value or a call the slave refuses; logged with ``status``, the call goes on."""
 
     def __init__(self, message: str, status: Fmi2Status = Fmi2Status.error):

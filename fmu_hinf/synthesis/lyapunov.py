@@ -9,7 +9,7 @@ import scipy.linalg
 import scipy.sparse.linalg
 from scipy.linalg.lapack import dtrsyl
 
-from ..core.errors import NumericalError
+from ..core.errors import InputError, NumericalError
 
 KRONECKER_LIMIT = 12
 """Largest size solved by one dense (packed) Kronecker solve; larger sizes iterate on Bartels–Stewart."""
@@ -196,7 +196,7 @@ def solve_generalized_lyapunov(A, N, Q, *, method: str = "auto", tol: float = 1e
     elif method == "schur":
         X = _solve_schur(A, N, Q, tol, max_iterations)
     else:
-        raise ValueError(f"unknown method {method!r}; choose auto, kronecker or schur")
+        raise InputError("method", f"unknown method {method!r}; choose auto, kronecker or schur")
     if not np.all(np.isfinite(X)):
         raise LyapunovFailure("the solution is not finite")
     return (X + X.T) / 2

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from ..core.errors import NumericalError
+from ..core.errors import InputError, NumericalError
 from ..core.options import DEFAULT_MARGIN
 from ..core.systems import DissipationInequality
 from .lyapunov import (LyapunovFailure, mean_square_stable, pack, packed_operator, solve_generalized_lyapunov,
@@ -391,7 +391,7 @@ def find_fold(inequality: DissipationInequality, rho_start: float, *, margin: fl
     (True, True)
     """
     if inequality.has_control:
-        raise ValueError("find_fold needs a bounded-real inequality (no control player)")
+        raise InputError("inequality", "find_fold needs a bounded-real inequality (no control player)")
     epsilon = _absolute_margin(inequality, margin)
     if inequality.size <= FOLD_LIMIT:
         if warm is not None and warm.phi is not None:
