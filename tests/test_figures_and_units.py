@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 matplotlib.use("Agg")
+import matplotlib.figure  # noqa: E402 (a test patches Figure.savefig)
 
 from fmu_hinf.app import figures  # noqa: E402
 from fmu_hinf.app.sweep import write_plots  # noqa: E402
@@ -223,3 +224,20 @@ def test_a_built_in_name_wins_over_a_folder_of_that_name_in_the_working_folder(t
     from fmu_hinf.core.errors import InputError
     with pytest.raises(InputError, match="'./example4' is a folder; give a scenario file"):
         load_scenario("./example4")
+
+
+def test_sweep_plots_show_every_whisker_of_a_few_seeds_interval(tmp_path):
+    # on a log axis the lower whiskers of intervals that reach below 0 (two seeds far apart) were cut off
+    from fmu_hinf.app.sweep import sweep_figure
+    grid = {"rho": [0.9, 1.2]}
+    rows = [{"rho": rho, "seed": seed, "feasible": True, **{f"rms_e_{stage}": value for stage in (1, 2, 3)}}
+            for rho in grid["rho"] for seed, value in enumerate((0.01, 0.2))]
+    figure = sweep_figure(rows, grid, "rho")
+    for axis in figure.axes[:3]:
+        assert axis.get_yscale() == "linear"
+        bottom, top = axis.get_ylim()
+        for container in axis.containers:
+            for segment in container.lines[2][0].get_segments():
+                assert bottom <= segment[:, 1].min() and segment[:, 1].max() <= top
+    import matplotlib.pyplot as plt
+    plt.close(figure)

@@ -515,8 +515,10 @@ def _interval(sample: np.ndarray) -> tuple[float, float]:
                                        / np.sqrt(sample.size))
 
 
-def write_plots(rows: list[dict], grid: dict, folder) -> list[str]:
-    """Per swept parameter: each stage's RMS |e| at every grid point, mean and 95 % interval over the seeds.
+def sweep_figure(rows: list[dict], grid: dict, name: str):
+    """The figure of one swept parameter: each stage's RMS |e| at every grid point, mean and 95 % interval over
+    the seeds, on a linear axis from 0 (a log axis cut off the lower whiskers of intervals that reach below 0,
+    as they do with few seeds).
 
     Points are never pooled over the other swept parameters: each combination of them is a line of its own.
     A grid point where the design was infeasible is marked with a red ✕ on the axis (and named in the legend).
@@ -524,43 +526,55 @@ def write_plots(rows: list[dict], grid: dict, folder) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    values = grid[name]
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+    position = {value: (float(value) if numeric else float(i)) for i, value in enumerate(values)}
+    others = [other for other in grid if other != name]
+    groups = sorted({tuple(row[other] for other in others) for row in rows}, key=str)
+    figure, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True, squeeze=False)
+    for stage, axis in zip((1, 2, 3), axes[0]):
+        marked = False
+        lowest = 0.0
+        for g, group in enumerate(groups):
+            members = [row for row in rows if tuple(row[other] for other in others) == group]
+            tag = ", ".join(f"{other} = {value}" for other, value in zip(others, group)) or "all seeds"
+            means, errors, infeasible = [], [], []
+            for value in values:
+                at = [row for row in members if row[name] == value]
+                sample = np.array([row[f"rms_e_{stage}"] for row in at if row["feasible"]])
+                mean, half = _interval(sample[np.isfinite(sample)])
+                means.append(mean), errors.append(half)
+                if np.isfinite(mean):
+                    lowest = min(lowest, mean - half)
+                if any(not row["feasible"] for row in at):
+                    infeasible.append(position[value])
+            xs = [position[value] for value in values]
+            colour = plt.get_cmap("tab10")(g % 10)
+            axis.errorbar(xs, means, yerr=errors, marker="o", capsize=3, color=colour, label=tag)
+            if infeasible:
+                axis.plot(infeasible, [0.0] * len(infeasible), "x", color="red", markersize=9, clip_on=False,
+                          transform=axis.get_xaxis_transform(),
+                          label=None if marked else "infeasible design (some seed)")
+                marked = True
+        axis.set(xlabel=name, title=f"stage {stage}")
+        axis.set_ylim(bottom=lowest * 1.05)  # from 0, or lower where an interval reaches below it
+        if not numeric:
+            axis.set_xticks([position[value] for value in values], [str(value) for value in values])
+    axes[0, 0].set_ylabel("RMS |e| (mean, 95 % interval over seeds)")
+    # feasibility is a property of the task, not of the stage: the first axes hold every label
+    figure.legend(*axes[0, 0].get_legend_handles_labels(), fontsize="small", loc="upper left",
+                  bbox_to_anchor=(1.0, 0.95))
+    figure.suptitle(f"RMS |e| by stage against {name}")
+    figure.tight_layout()
+    return figure
+
+
+def write_plots(rows: list[dict], grid: dict, folder) -> list[str]:
+    """`sweep_figure` of every swept parameter, as ``sweep_NAME.png`` in ``folder``."""
+    import matplotlib.pyplot as plt
     files = []
-    for name, values in grid.items():
-        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
-        position = {value: (float(value) if numeric else float(i)) for i, value in enumerate(values)}
-        others = [other for other in grid if other != name]
-        groups = sorted({tuple(row[other] for other in others) for row in rows}, key=str)
-        figure, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True, squeeze=False)
-        for stage, axis in zip((1, 2, 3), axes[0]):
-            marked = False
-            for g, group in enumerate(groups):
-                members = [row for row in rows if tuple(row[other] for other in others) == group]
-                tag = ", ".join(f"{other} = {value}" for other, value in zip(others, group)) or "all seeds"
-                means, errors, infeasible = [], [], []
-                for value in values:
-                    at = [row for row in members if row[name] == value]
-                    sample = np.array([row[f"rms_e_{stage}"] for row in at if row["feasible"]])
-                    mean, half = _interval(sample[np.isfinite(sample)])
-                    means.append(mean), errors.append(half)
-                    if any(not row["feasible"] for row in at):
-                        infeasible.append(position[value])
-                xs = [position[value] for value in values]
-                colour = plt.get_cmap("tab10")(g % 10)
-                axis.errorbar(xs, means, yerr=errors, marker="o", capsize=3, color=colour, label=tag)
-                if infeasible:
-                    axis.plot(infeasible, [0.0] * len(infeasible), "x", color="red", markersize=9, clip_on=False,
-                              transform=axis.get_xaxis_transform(),
-                              label=None if marked else "infeasible design (some seed)")
-                    marked = True
-            axis.set(xlabel=name, title=f"stage {stage}", yscale="log")
-            if not numeric:
-                axis.set_xticks([position[value] for value in values], [str(value) for value in values])
-        axes[0, 0].set_ylabel("RMS |e| (mean, 95 % interval over seeds)")
-        # feasibility is a property of the task, not of the stage: the first axes hold every label
-        figure.legend(*axes[0, 0].get_legend_handles_labels(), fontsize="small", loc="upper left",
-                      bbox_to_anchor=(1.0, 0.95))
-        figure.suptitle(f"RMS |e| by stage against {name}")
-        figure.tight_layout()
+    for name in grid:
+        figure = sweep_figure(rows, grid, name)
         path = Path(folder) / f"sweep_{name}.png"
         figure.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(figure)
