@@ -19,6 +19,7 @@ import scipy.linalg
 from .errors import EstimationWarning, InputError
 from .grid import TIME_TOLERANCE
 from .options import ESTIMATOR
+from .settings import NUMERICS
 from .validation import as_increasing, as_matrix
 
 
@@ -181,7 +182,8 @@ def estimate_logm(times, samples) -> Estimate:
                                            "samples that span R^n")
     transition = one_step_transition(samples)
     eigenvalues = np.linalg.eigvals(transition)
-    on_negative_axis = (eigenvalues.real <= 0) & (np.abs(eigenvalues.imag) <= 1e-10 * np.maximum(1, np.abs(eigenvalues)))
+    on_negative_axis = (eigenvalues.real <= 0) & (np.abs(eigenvalues.imag)
+                                                  <= NUMERICS.negative_axis_rtol * np.maximum(1, np.abs(eigenvalues)))
     if np.any(on_negative_axis):
         bad = ", ".join(f"{value.real:.6g}" for value in eigenvalues[on_negative_axis])
         raise InputError("observation.Xr", f"the estimated transition matrix Φ̂ has eigenvalue(s) {bad} on the "

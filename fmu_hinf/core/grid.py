@@ -18,7 +18,9 @@ import math
 
 import numpy as np
 
-TIME_TOLERANCE = 1e-9
+from .settings import NUMERICS
+
+TIME_TOLERANCE = NUMERICS.time_tolerance
 """Relative tolerance under which two times are the same communication point.
 
 Masters that accumulate t += h (ecos, libcosim) reach 2.99999999999998 where the

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .errors import InputError
+from .settings import NUMERICS
 from .validation import as_positive
 
 
@@ -79,7 +80,7 @@ THEOREM3 = Choice("theorem3", "design.theorem3", ("min-norm", "effort"),
 CHOICES = {choice.name: choice for choice in (SCHEME, ESTIMATOR, METHOD, THEOREM3)}
 """Every named choice, by its short name."""
 
-DEFAULT_MARGIN = 1e-6
+DEFAULT_MARGIN = NUMERICS.design_margin
 """Design margin ε relative to ‖Q‖₂ of the inequality solved: designs satisfy ``H(P) = −ε‖Q‖I``, a strict
 certificate."""
 

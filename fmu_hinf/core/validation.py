@@ -12,8 +12,9 @@ import os
 import numpy as np
 
 from .errors import InputError
+from .settings import NUMERICS
 
-LARGEST = 1e50
+LARGEST = NUMERICS.largest_value
 """The largest magnitude an input may have: squares and the products of a few such numbers stay finite in double
 precision, so no cost or moment overflows to inf on its way."""
 

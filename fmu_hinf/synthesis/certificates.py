@@ -11,10 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import CertificateError
+from ..core.settings import NUMERICS
 from ..core.systems import AugmentedSystem, DissipationInequality
 from ..core.validation import LARGEST, as_positive, as_square
 
-DEFAULT_RTOL = 1e-9
+DEFAULT_RTOL = NUMERICS.certificate_rtol
 """Certificate tolerance relative to the data scale (see :class:`Certificate`)."""
 
 

@@ -44,21 +44,15 @@ import numpy as np
 
 from ..core.errors import InfeasibleRho, InputError
 from ..core.options import DEFAULT_MARGIN, METHOD, THEOREM3
+from ..core.settings import NUMERICS
 from ..core.systems import AugmentedSystem
 from .certificates import Certificate, certify_theorem3
 from .riccati import Fold, RiccatiFailure, find_fold, solve_riccati
 
-SLACK = 1e-3
-"""The min-norm design aims at ρ/(1+SLACK), so the certificate at ρ keeps a margin."""
-
-BUDGET = 200
-"""Iterations allowed to the Riccati-route optimisers."""
-
-GTOL, FTOL, MEMORY, ARMIJO = 1e-9, 1e-12, 10, 1e-4
-"""L-BFGS: gradient and relative-decrease tolerances, pairs kept, sufficient-decrease constant."""
-
-RAY_STEPS, RAY_RTOL, MIN_TURN = 60, 1e-10, 1e-6
-"""Min-norm walk: steps and relative tolerance on a ray, smallest turn towards −∇ρ*."""
+# the optimisers' settings, shared with the native controller (core.settings)
+SLACK, BUDGET = NUMERICS.slack, NUMERICS.budget
+GTOL, FTOL, MEMORY, ARMIJO = NUMERICS.gtol, NUMERICS.ftol, NUMERICS.memory, NUMERICS.armijo
+RAY_STEPS, RAY_RTOL, MIN_TURN = NUMERICS.ray_steps, NUMERICS.ray_rtol, NUMERICS.min_turn
 
 
 @dataclass(frozen=True)
@@ -282,7 +276,7 @@ def _lbfgs(oracle: _FoldOracle, K: np.ndarray, budget: int) -> np.ndarray:
             steps, changes = [], []
             direction, slope = -gradient, -(gradient @ gradient)
         length = 1.0 if steps else min(1.0, 1.0 / max(np.linalg.norm(gradient), np.finfo(float).tiny))
-        for _ in range(40):
+        for _ in range(NUMERICS.line_search_halvings):
             trial = K + length * direction
             trial_value, trial_gradient = oracle(trial.reshape(shape))
             if np.isfinite(trial_value) and trial_value <= value + ARMIJO * length * slope:

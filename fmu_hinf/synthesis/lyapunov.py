@@ -10,11 +10,12 @@ import scipy.sparse.linalg
 from scipy.linalg.lapack import dtrsyl
 
 from ..core.errors import InputError, NumericalError
+from ..core.settings import NUMERICS
 
-KRONECKER_LIMIT = 12
+KRONECKER_LIMIT = NUMERICS.kronecker_limit
 """Largest size solved by one dense (packed) Kronecker solve; larger sizes iterate on Bartels–Stewart."""
 
-MAX_SWEEPS = 40
+MAX_SWEEPS = NUMERICS.max_sweeps
 """Fixed-point sweeps allowed; GMRES takes over as soon as the measured contraction needs more."""
 
 
@@ -154,7 +155,7 @@ def _solve_schur(A: np.ndarray, N: np.ndarray, Q: np.ndarray, tol: float, max_it
     return U @ solution.reshape(size, size) @ U.T
 
 
-def solve_generalized_lyapunov(A, N, Q, *, method: str = "auto", tol: float = 1e-13,
+def solve_generalized_lyapunov(A, N, Q, *, method: str = "auto", tol: float = NUMERICS.lyapunov_rtol,
                                max_iterations: int = 200) -> np.ndarray:
     """Solve ``A'X + XA + N'XN + Q = 0`` for symmetric X.
 

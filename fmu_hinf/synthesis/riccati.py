@@ -14,28 +14,29 @@ import scipy.linalg
 
 from ..core.errors import InputError, NumericalError
 from ..core.options import DEFAULT_MARGIN
+from ..core.settings import NUMERICS
 from ..core.systems import DissipationInequality
 from .lyapunov import (LyapunovFailure, mean_square_stable, pack, packed_operator, solve_generalized_lyapunov,
                        symmetric_packing, unpack)
 
-BISECTION_STEPS = 12
+BISECTION_STEPS = NUMERICS.bisection_steps
 """Newton steps allowed to a warm-started trial inside the ρ bisection."""
 
 
-COVARIANCE_KRONECKER_LIMIT = 32
+COVARIANCE_KRONECKER_LIMIT = NUMERICS.covariance_kronecker_limit
 """Largest size for which :func:`boundary_covariance` uses the dense Kronecker solve."""
 
-FOLD_LIMIT = 24
+FOLD_LIMIT = NUMERICS.fold_limit
 """Largest size for which :func:`find_fold` runs Newton's method on the fold (its Jacobian has m(m+1) + 1 rows);
 larger sizes bisect to :data:`FOLD_BISECTION_RTOL`."""
 
-FOLD_STEPS = 30
+FOLD_STEPS = NUMERICS.fold_steps
 """Newton steps allowed on the fold."""
 
-FOLD_START_RTOL = 1e-3
+FOLD_START_RTOL = NUMERICS.fold_start_rtol
 """Relative width of the bisection bracket that starts Newton's method on the fold."""
 
-FOLD_BISECTION_RTOL = 1e-9
+FOLD_BISECTION_RTOL = NUMERICS.fold_bisection_rtol
 """Relative width of the bisection bracket where Newton's method on the fold is not used or fails."""
 
 
@@ -71,7 +72,7 @@ def _absolute_margin(inequality: DissipationInequality, margin: float) -> float:
 
 
 def stochastic_lq_solution(inequality: DissipationInequality, *, margin: float = DEFAULT_MARGIN,
-                           tol: float = 1e-13, max_iterations: int = 500) -> np.ndarray:
+                           tol: float = NUMERICS.lyapunov_rtol, max_iterations: int = 500) -> np.ndarray:
     """The disturbance-free (ρ = ∞) solution: a mean-square stabilising starting point.
 
     Solves ``A'P + PA + A1'PA1 + Q + εI − PBR⁻¹B'P = 0`` by the monotone
@@ -96,7 +97,7 @@ def stochastic_lq_solution(inequality: DissipationInequality, *, margin: float =
         P = (update + update.T) / 2
         if change <= tol * max(1.0, float(np.abs(P).max())):
             return P
-        if not np.isfinite(change) or change > 1e12:
+        if not np.isfinite(change) or change > NUMERICS.newton_divergence:
             break
     raise RiccatiFailure("the system is not mean-square stabilisable by state feedback")
 
@@ -114,7 +115,8 @@ def default_start(inequality: DissipationInequality, *, margin: float = DEFAULT_
 
 
 def solve_riccati(inequality: DissipationInequality, rho: float, *, P0: np.ndarray | None = None,
-                  margin: float = DEFAULT_MARGIN, tol: float = 1e-11, max_iterations: int = 60) -> RiccatiSolution:
+                  margin: float = DEFAULT_MARGIN, tol: float = NUMERICS.newton_rtol,
+                  max_iterations: int = NUMERICS.newton_steps) -> RiccatiSolution:
     """Newton's method (policy iteration) for the stabilising solution of ``H(P) + εI = 0``.
 
     Parameters
@@ -197,7 +199,7 @@ def _newton(inequality: DissipationInequality, rho: float, P: np.ndarray, margin
             raise RiccatiFailure(f"M(P) became singular at ρ = {rho:.6g}") from None
         scale = max(float(np.abs(term).max()) for term in terms) + epsilon
         new_residual = float(np.abs(sum(terms) + epsilon * identity).max()) / scale
-        if not np.isfinite(new_residual) or scale > 1e12:
+        if not np.isfinite(new_residual) or scale > NUMERICS.newton_divergence:
             raise RiccatiFailure(f"Newton iterates diverge at ρ = {rho:.6g}")
         rising = rising + 1 if new_residual >= residual else 0
         residual = new_residual
@@ -215,7 +217,7 @@ def _newton(inequality: DissipationInequality, rho: float, P: np.ndarray, margin
     return RiccatiSolution(P, float(rho), epsilon, iteration, residual)
 
 
-def min_rho_riccati(inequality: DissipationInequality, rho_start: float, *, rtol: float = 1e-7,
+def min_rho_riccati(inequality: DissipationInequality, rho_start: float, *, rtol: float = NUMERICS.min_rho_rtol,
                     margin: float = DEFAULT_MARGIN, low_guess: float | None = None) -> tuple[float, RiccatiSolution]:
     """Smallest ρ with a stabilising solution, by bisection on Newton's method.
 
@@ -265,7 +267,7 @@ def min_rho_riccati(inequality: DissipationInequality, rho_start: float, *, rtol
             high = low_guess
         except RiccatiFailure:
             low = low_guess
-    while high - low > rtol * high and high > 1e-12 * rho_start:
+    while high - low > rtol * high and high > NUMERICS.min_rho_floor * rho_start:
         middle = (low + high) / 2
         try:
             best = solve_riccati(inequality, middle, P0=best.P, margin=margin, max_iterations=BISECTION_STEPS)

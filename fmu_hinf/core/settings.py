@@ -1,0 +1,92 @@
+"""The numerical settings of the package and of its native twin: one immutable table.
+
+Tolerances, iteration budgets, margins and limits that the Python numerics and the C numerics of the
+native FMUs (``fmus/numerics``, ``fmus/fmi``) must share live here and nowhere else. The Python modules
+read them from :data:`NUMERICS`; the native build generates ``settings.h`` from the same table
+(:func:`c_header`), so no such number is written by hand in C, and changing one here changes both sides.
+
+Examples
+--------
+>>> NUMERICS.time_tolerance
+1e-09
+>>> print(c_header().splitlines()[4])
+#define TIME_TOLERANCE 1e-09 /* relative tolerance under which two times are the same communication point */
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+def _setting(value, meaning: str):
+    return field(default=value, metadata={"meaning": meaning})
+
+
+@dataclass(frozen=True)
+class NumericalSettings:
+    """Every setting, with what it means (the field's ``meaning``, also the comment in ``settings.h``)."""
+
+    # -- time and values -------------------------------------------------------------------------
+    time_tolerance: float = _setting(1e-9, "relative tolerance under which two times are the same communication "
+                                           "point")
+    largest_value: float = _setting(1e50, "the largest magnitude an input may have: products of a few such numbers "
+                                          "stay finite")
+    # -- certificates and margins ----------------------------------------------------------------
+    certificate_rtol: float = _setting(1e-9, "certificate tolerance relative to the data scale")
+    design_margin: float = _setting(1e-6, "design margin: designs satisfy H(P) = -margin |Q| I, a strict certificate")
+    negative_axis_rtol: float = _setting(1e-10, "an eigenvalue this close (relative) to the closed negative real axis "
+                                                "is on it")
+    # -- generalised Lyapunov equations ----------------------------------------------------------
+    kronecker_limit: int = _setting(12, "largest size solved by one dense Kronecker solve")
+    max_sweeps: int = _setting(40, "fixed-point sweeps allowed before the Krylov solver takes over")
+    lyapunov_rtol: float = _setting(1e-13, "relative tolerance of a generalised Lyapunov solve")
+    # -- Riccati (Newton) route ------------------------------------------------------------------
+    newton_rtol: float = _setting(1e-11, "Newton's method on H(P) = -eps I stops at this residual (relative)")
+    newton_steps: int = _setting(60, "Newton steps allowed to a cold start")
+    newton_divergence: float = _setting(1e12, "a Newton iterate whose scale exceeds this diverges")
+    bisection_steps: int = _setting(12, "Newton steps allowed to a warm-started trial inside the rho bisection")
+    min_rho_rtol: float = _setting(1e-7, "relative width at which the bisection for the smallest rho stops")
+    min_rho_start: float = _setting(1e-3, "the bisection for the smallest rho starts no lower than this")
+    min_rho_floor: float = _setting(1e-12, "relative to its start, the smallest rho the bisection looks for")
+    covariance_kronecker_limit: int = _setting(32, "largest size of a dense Kronecker solve for the boundary "
+                                                   "covariance")
+    fold_limit: int = _setting(24, "largest size for which Newton's method runs on the fold")
+    fold_steps: int = _setting(30, "Newton steps allowed on the fold")
+    fold_start_rtol: float = _setting(1e-3, "relative width of the bracket that starts Newton's method on the fold")
+    fold_bisection_rtol: float = _setting(1e-9, "relative width of the bracket where the fold is bisected")
+    # -- Theorem 3 optimisers --------------------------------------------------------------------
+    slack: float = _setting(1e-3, "the min-norm design aims at rho / (1 + slack): the certificate keeps a margin")
+    budget: int = _setting(200, "iterations allowed to the Theorem 3 optimisers")
+    gtol: float = _setting(1e-9, "L-BFGS gradient tolerance")
+    ftol: float = _setting(1e-12, "L-BFGS relative decrease tolerance")
+    memory: int = _setting(10, "L-BFGS pairs kept")
+    armijo: float = _setting(1e-4, "L-BFGS sufficient-decrease constant")
+    line_search_halvings: int = _setting(40, "L-BFGS: halvings of the step allowed in one line search")
+    ray_steps: int = _setting(60, "min-norm walk: steps on a ray")
+    ray_rtol: float = _setting(1e-10, "min-norm walk: relative tolerance on a ray")
+    min_turn: float = _setting(1e-6, "min-norm walk: smallest turn towards -grad rho*")
+    # -- sizes -----------------------------------------------------------------------------------
+    native_state_limit: int = _setting(64, "the largest plant state dimension n a native FMU is built for "
+                                           "(its controller's augmented system is 2n)")
+
+    def items(self):
+        """(name, value, meaning) of every setting, in the table's order."""
+        return [(item.name, getattr(self, item.name), item.metadata["meaning"]) for item in dataclasses.fields(self)]
+
+
+NUMERICS = NumericalSettings()
+"""The settings in force (a frozen instance: nothing changes them at run time)."""
+
+
+def _c_literal(value) -> str:
+    # repr of a float reads back as the same double in C; an int stays an int
+    return repr(value) if isinstance(value, int) else repr(float(value))
+
+
+def c_header(settings: NumericalSettings = NUMERICS) -> str:
+    """``settings.h``: every setting as a C macro (``TIME_TOLERANCE``), generated, never edited."""
+    lines = ["/* generated by fmu_hinf.core.settings from its table; do not edit */", "#ifndef SETTINGS_H",
+             "#define SETTINGS_H", ""]
+    lines += [f"#define {name.upper()} {_c_literal(value)} /* {meaning} */" for name, value, meaning in settings.items()]
+    return "\n".join(lines + ["", "#endif", ""])
