@@ -203,6 +203,26 @@ def test_a_setter_given_a_bad_value_is_an_error_with_a_message(every_variant, ro
         assert reason in unit.messages[-1].text
 
 
+BOUNDED = [(role, variable) for role, interface in INTERFACES.items() for variable in interface.variables
+           if variable.bound is not None]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("role, variable", BOUNDED, ids=[f"{role}-{variable.name}" for role, variable in BOUNDED])
+def test_every_bound_of_the_interface_table_refuses_with_its_message_in_every_variant(every_variant, scenarios, role,
+                                                                                        variable):
+    # the checks were written by hand in each slave and each model.c, and read differently (rho = -1.0 / -1)
+    bound = variable.bound
+    limit = scenarios["example1"].tN if bound.limit == "t_obs" else bound.limit
+    outside = limit - (0.5 if bound.strict else 1.0)
+    with Unit(every_variant["example1"][role], "bound") as unit:
+        unit.enter_initialization(0.0)
+        with pytest.raises(CosimulationError):
+            unit.set(variable.name, outside if variable.type == "Real" else int(outside))
+        assert unit.messages[-1].text == bound.refusal(variable.name, outside, limit)
+        unit.set(variable.name, limit + 1 if variable.type == "Real" else int(limit + 1))  # inside: taken
+
+
 def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_variant, scenarios):
     # ρ = 0.1 is infeasible for Theorem 2: the design at tN fails inside the controller
     scenario = scenarios["example1"]

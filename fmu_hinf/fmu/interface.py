@@ -61,6 +61,34 @@ SI_BASES = {"s": {"s": "1"}, "m": {"m": "1"}, "kg": {"kg": "1"}, "A": {"A": "1"}
 """SI base-unit exponents of the units a model description can state exactly; any other unit a scenario
 names is declared without a BaseUnit (FMI allows that: the unit is then known by name only)."""
 
+@dataclass(frozen=True)
+class Bound:
+    """What a parameter's value must exceed (``strict``) or reach: a number, or the last element of another
+    variable (``"t_obs"``: tN). Both variants of an FMU refuse a value outside it with the same message,
+    :meth:`refusal`; the native FMUs' check is generated from it (``fmu_hinf.fmu.native``).
+
+    Examples
+    --------
+    >>> Bound(0.0, strict=True, reason="must be > 0").refusal("rho", 0.0, 0.0)
+    'rho = 0 rejected: must be > 0'
+    """
+
+    limit: float | str
+    strict: bool
+    reason: str
+    """What the refusal says after ``NAME = VALUE rejected: ``; ``{limit}`` stands for the limit's value."""
+
+    def holds(self, value: float, limit: float) -> bool:
+        return value > limit if self.strict else value >= limit
+
+    def refusal(self, name: str, value: float, limit: float) -> str:
+        """The message of a refused value (numbers as C's ``%g`` writes them, which Python's ``g`` matches)."""
+        return f"{name} = {value:g} rejected: {self.reason.format(limit=f'{limit:g}')}"
+
+
+POSITIVE = Bound(0.0, strict=True, reason="must be > 0")
+NON_NEGATIVE = Bound(0.0, strict=False, reason="must be >= 0")
+
 CAUSALITIES = ("parameter", "input", "output")
 TYPES = ("Real", "Integer", "Boolean")
 
@@ -96,6 +124,8 @@ class Variable:
     requires : str, optional
         A dimension of :data:`FEATURES`: the FMU has the variable only when it is non-zero (the parameters
         of the reference's changes, the adaptation's parameters and outputs).
+    bound : Bound, optional
+        What a parameter's value must exceed or reach; both variants refuse others with the same message.
     """
 
     name: str
@@ -111,6 +141,7 @@ class Variable:
     signal: str | None = None
     summary: bool = False
     requires: str | None = None
+    bound: Bound | None = None
 
     def __post_init__(self):
         if self.requires is not None and self.requires not in FEATURES:
@@ -338,12 +369,15 @@ def _signal_specs(scenario) -> dict:
 
 
 SOURCE = Interface("exogenous", "ExogenousSource", "Brownian increments and disturbances from the fmu-hinf generator", (
-    Variable("seed", (), "Integer", "parameter", "seed of the run's SeedSequence", lambda s: s.seed),
-    Variable("path", (), "Integer", "parameter", "path index: which Brownian stream of the seed", lambda s: 0),
+    Variable("seed", (), "Integer", "parameter", "seed of the run's SeedSequence", lambda s: s.seed,
+             bound=NON_NEGATIVE),
+    Variable("path", (), "Integer", "parameter", "path index: which Brownian stream of the seed", lambda s: 0,
+             bound=NON_NEGATIVE),
     Variable("antithetic", (), "Boolean", "parameter", "odd paths use the negated increments of the even path "
                                                        "before them", lambda s: False),
     Variable("h", (), "Real", "parameter", "nominal communication step; the last step before an event is "
-                                           "shortened to land on it", lambda s: s.h, unit="s"),
+                                           "shortened to land on it", lambda s: s.h, unit="s",
+             bound=Bound(0.0, strict=True, reason="the communication step must be > 0")),
     _observation_times("observation times t0 ... tN (events of the grid)"),
     Variable("T1", (), "Real", "parameter", "switch to stage 3 (an event of the grid)", lambda s: s.T1, unit="s"),
     Variable("Tf", (), "Real", "parameter", "final time (an event of the grid)", lambda s: s.Tf, unit="s"),
@@ -405,10 +439,13 @@ CONTROLLER = Interface("controller", "HybridHinfController",
     Variable("B3", ("n", "nv3"), "Real", "parameter", "reference disturbance matrix B3", lambda s: s.B3),
     Variable("Q", ("n", "n"), "Real", "parameter", "tracking-error weight Q >= 0", lambda s: s.Q),
     Variable("R", ("nu", "nu"), "Real", "parameter", "control weight R > 0", lambda s: s.R),
-    Variable("rho", (), "Real", "parameter", "attenuation level rho > 0", lambda s: s.rho),
+    Variable("rho", (), "Real", "parameter", "attenuation level rho > 0", lambda s: s.rho, bound=POSITIVE),
     Variable("T1", (), "Real", "parameter", "switch from state feedback (stage 2) to error feedback (stage 3); "
                                             "tunable, so a master can fork a run at T1", lambda s: s.T1,
-             variability="tunable", unit="s"),
+             variability="tunable", unit="s",
+             # stage 2 would be skipped without a word
+             bound=Bound("t_obs", strict=True, reason="the switch to stage 3 must come after tN = {limit}, the last "
+                                                      "observation time")),
     _observation_times("observation times t0 ... tN; the last is tN"),
     Variable("method", (), "Integer", "parameter", "synthesis route", lambda s: METHOD.code(s.design.method),
              option="method"),
@@ -417,9 +454,9 @@ CONTROLLER = Interface("controller", "HybridHinfController",
     Variable("theorem3", (), "Integer", "parameter", "Theorem 3 design", lambda s: THEOREM3.code(s.design.theorem3),
              option="theorem3"),
     Variable("discount", (), "Real", "parameter", "discount alpha >= 0 (for a non-Hurwitz Ar_hat)",
-             lambda s: s.design.discount),
+             lambda s: s.design.discount, bound=NON_NEGATIVE),
     Variable("margin", (), "Real", "parameter", "design margin: H(P) = -margin * norm(Q) * I",
-             lambda s: s.design.margin),
+             lambda s: s.design.margin, bound=NON_NEGATIVE),
     Variable("use_given_gains", (), "Boolean", "parameter", "skip the synthesis at tN and use K2_given, K3_given "
                                                             "(hosts without a solver)", lambda s: False),
     Variable("K2_given", ("nu", "n2"), "Real", "parameter", "precomputed stage-2 gain (use_given_gains)", _zero),

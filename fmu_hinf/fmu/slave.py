@@ -118,6 +118,11 @@ class GuardedSlave(Fmi2Slave):
                                f"magnitude; {self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
             if variable.option is not None and value not in range(1, len(CHOICES[variable.option].values) + 1):
                 raise Rejected(f"{fmi_name} = {value} rejected: choose one of {CHOICES[variable.option].legend()}")
+            bound = variable.bound
+            if bound is not None:
+                limit = bound.limit if not isinstance(bound.limit, str) else float(self.values[bound.limit].flat[-1])
+                if not bound.holds(value, limit):
+                    raise Rejected(bound.refusal(variable.name, value, limit))
             self.check_value(variable, index, value)
             self.values[variable.name][index] = value
             self.after_set(variable, index)

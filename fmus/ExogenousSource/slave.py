@@ -6,7 +6,7 @@ from fmu_hinf.core.grid import communication_grid, locate, time_tolerance
 from fmu_hinf.core.signals import SIGNALS, SignalStream, parse_signal
 from fmu_hinf.core.streams import BROWNIAN, path_generator
 from fmu_hinf.fmu.interface import SOURCE
-from fmu_hinf.fmu.slave import Fmi2Status, GuardedSlave, Rejected
+from fmu_hinf.fmu.slave import Fmi2Status, GuardedSlave
 
 
 class ExogenousSource(GuardedSlave):
@@ -22,12 +22,6 @@ class ExogenousSource(GuardedSlave):
     """
 
     INTERFACE = SOURCE
-
-    def check_value(self, variable, index, value):
-        if variable.name in ("seed", "path") and value < 0:
-            raise Rejected(f"{variable.name} = {value} rejected: must be >= 0")
-        if variable.name == "h" and not value > 0:
-            raise Rejected(f"h = {value} rejected: the communication step must be > 0")
 
     def configure(self):
         v = self.values

@@ -36,12 +36,6 @@ class HybridHinfController(GuardedSlave):
         self.evaluated = None
 
     def check_value(self, variable, index, value):
-        if variable.name == "rho" and not value > 0:
-            raise Rejected(f"rho = {value} rejected: must be > 0")
-        tN = float(self.values["t_obs"][-1])
-        if variable.name == "T1" and not value > tN:  # stage 2 would be skipped without a word
-            raise Rejected(f"T1 = {value:g} rejected: the switch to stage 3 must come after tN = {tN:g}, the last "
-                           f"observation time")
         if variable.requires == "adaptive":
             try:
                 self.adaptation_options({**self.values, variable.name: value})
