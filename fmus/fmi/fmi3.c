@@ -124,17 +124,19 @@ static fmi3Status transfer(fmi3Instance c, const fmi3ValueReference vr[], size_t
     CHECK(c);
     instance = INSTANCE(c);
     for (i = 0; i < nvr; i++) {
-        int variable = (int)vr[i] - 1, element;
+        int variable, element;
         if (vr[i] == 0 && type == TYPE_REAL && !set) { /* time */
             if (position >= nValues) break;
             reals[position++] = instance->s.time;
             continue;
         }
-        if (vr[i] == 0 || variable >= NUMBER_OF_VARIABLES || VARIABLES[variable].type != type) {
+        /* a value reference is an unsigned number: compared as one with the table before it indexes anything */
+        if (vr[i] == 0 || vr[i] > (fmi3ValueReference)NUMBER_OF_VARIABLES || VARIABLES[vr[i] - 1].type != type) {
             instance_log(instance, STATUS_ERROR, "%s refused: %u is not a value reference of a variable of this type",
                          set ? "Set" : "Get", vr[i]);
             return fmi3Error;
         }
+        variable = (int)(vr[i] - 1);
         for (element = 0; element < VARIABLES[variable].count; element++, position++) {
             Status status;
             double value = 0.0;
