@@ -224,28 +224,27 @@ def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_
 
 
 def test_calls_the_standard_forbids_are_errors_with_a_message(every_variant):
+    # after an error FMI lets the host read values, restore a state saved before or reset, nothing else (the native
+    # FMUs hold to it): each refused call here is followed by the restore of the state before it
     with Unit(every_variant["example1"]["controller"], "strict") as unit:
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.0, 0.01)  # before initialization
-        assert "DoStep refused" in unit.messages[-1].text and "after initialization" in unit.messages[-1].text
+        def refused(call, *texts, recover=None):
+            state = None if recover else unit.save_state()
+            with pytest.raises(CosimulationError):
+                call()
+            assert all(text in unit.messages[-1].text for text in texts), unit.messages[-1].text
+            recover() if recover else unit.restore_state(state)
+
+        refused(lambda: unit.do_step(0.0, 0.01), "DoStep refused", "after initialization",  # before initialization
+                recover=unit.reset)
         unit.enter_initialization(0.0)
-        with pytest.raises(CosimulationError):
-            unit.set("T1", 0.5)  # before tN: stage 2 would be skipped
-        assert "must come after tN = 1" in unit.messages[-1].text
+        refused(lambda: unit.set("T1", 0.5), "must come after tN = 1",  # before tN: stage 2 would be skipped
+                recover=lambda: (unit.reset(), unit.enter_initialization(0.0)))
         unit.call(f"{unit.prefix}ExitInitializationMode")
-        with pytest.raises(CosimulationError):
-            unit.set("u", [1.0])  # an output
-        assert "is an output" in unit.messages[-1].text
-        with pytest.raises(CosimulationError):
-            unit.set("rho", 2.0)  # a fixed parameter after initialization
-        assert "fixed parameter" in unit.messages[-1].text
+        refused(lambda: unit.set("u", [1.0]), "is an output")
+        refused(lambda: unit.set("rho", 2.0), "fixed parameter")  # a fixed parameter after initialization
         assert float(unit.get("rho")) == 0.9
         unit.do_step(0.0, 0.01)
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.5, 0.01)  # time out of order
-        assert "steps must follow each other" in unit.messages[-1].text
+        refused(lambda: unit.do_step(0.5, 0.01), "steps must follow each other")  # time out of order
         unit.do_step(0.01, 0.01)  # and it carries on where it was
         unit.call(f"{unit.prefix}Terminate")
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.02, 0.01)  # after terminate
-        assert "the FMU is terminated" in unit.messages[-1].text
+        refused(lambda: unit.do_step(0.02, 0.01), "the FMU is terminated")  # after terminate

@@ -2,6 +2,7 @@
 step cannot take, FMU states, outputs that are not numbers (issue 22's fuzzer findings, each shown here on the
 shipped binaries; ``test_native_fuzz`` runs the fuzzer itself)."""
 
+import ctypes
 import json
 import os
 import subprocess
@@ -9,9 +10,12 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fmu_hinf.app.scenario_files import load_scenario
+from fmu_hinf.core.errors import CosimulationError
+from fmu_hinf.cosim.unit import Unit
 from fmu_hinf.fmu import native
 from fmu_hinf.fmu.build import build_fmus
 
@@ -59,3 +63,95 @@ def test_a_value_reference_of_2_to_the_31_or_more_is_refused_not_read(units, fmi
     """, paths=paths, fmi=fmi)
     for case, (status, message) in found.items():
         assert status == ERROR and f"{int(case.split()[-1], 16)} is not a value reference" in message, (case, message)
+
+
+def raw(unit: Unit, function: str, *args) -> int:
+    """The status of one FMI call, unchecked."""
+    return unit._functions[function](unit.component, *args)
+
+
+def get_real(unit: Unit, name: str):
+    """(status, values) of getting a Real variable, unchecked."""
+    refs = unit.refs(name)
+    size = len(refs) if unit.fmi == 2 else int(np.prod(unit.shape(name)))
+    values = (ctypes.c_double * size)()
+    references = (ctypes.c_uint * len(refs))(*refs)
+    args = (references, len(refs), values) if unit.fmi == 2 else (references, len(refs), values, size)
+    return raw(unit, f"fmi{unit.fmi}Get{'Real' if unit.fmi == 2 else 'Float64'}", *args), list(values)
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+def test_getting_before_initialization_is_an_error_in_fmi2_and_the_start_value_in_fmi3(units, fmi):
+    # FMI 2.0's state table allows fmi2GetXXX from initialization mode on; FMI 3.0's Instantiated state gives the
+    # start values (the Reference-FMUs allow it since their PR 324)
+    with Unit(units[fmi]["plant"], "early") as unit:
+        status, values = get_real(unit, "x")
+        if fmi == 2:
+            assert status == ERROR
+            assert unit.messages[-1].text == ("GetReal refused: it is allowed from EnterInitializationMode on, and the "
+                                              "FMU is instantiated")
+        else:
+            assert status == 0 and values == [3.0]
+
+
+def test_the_fmi2_status_functions_are_errors_before_initialization(units):
+    with Unit(units[2]["plant"], "status") as unit:
+        time, terminated = ctypes.c_double(), ctypes.c_int()
+        assert raw(unit, "fmi2GetRealStatus", 2, ctypes.byref(time)) == ERROR  # fmi2LastSuccessfulTime
+        assert "GetRealStatus refused: it is allowed after initialization only" in unit.messages[-1].text
+        unit.reset()
+        unit.enter_initialization(0.0)
+        assert raw(unit, "fmi2GetBooleanStatus", 3, ctypes.byref(terminated)) == ERROR  # fmi2Terminated
+        unit.reset()
+        unit.initialize(0.0)
+        assert raw(unit, "fmi2GetRealStatus", 2, ctypes.byref(time)) == 0 and time.value == 0.0
+        assert raw(unit, "fmi2GetBooleanStatus", 3, ctypes.byref(terminated)) == 0 and terminated.value == 0
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+def test_terminate_in_initialization_mode_is_an_error(units, fmi):
+    with Unit(units[fmi]["plant"], "terminate") as unit:
+        unit.enter_initialization(0.0)
+        assert raw(unit, f"fmi{fmi}Terminate") == ERROR
+        assert unit.messages[-1].text == ("Terminate refused: it is allowed after initialization only, and the FMU is "
+                                          "in initialization mode")
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+def test_after_an_error_the_fmu_gives_values_and_states_and_refuses_the_rest_until_restored_or_reset(units, fmi):
+    # FMI 2.0: any fmi2Error leaves the FMU in its error state; FMI 3.0 section 2.3.1: in Terminated
+    with Unit(units[fmi]["plant"], "after") as unit:
+        unit.initialize(0.0)
+        unit.set("dW", 0.01)
+        good = unit.save_state()
+        with pytest.raises(CosimulationError):
+            unit.do_step(0.5, 0.01)  # out of order
+        reason = unit.messages[-1].text
+        assert reason.startswith("DoStep refused: the step starts at t = 0.5")
+        assert raw(unit, f"fmi{fmi}Terminate") == ERROR
+        assert unit.messages[-1].text == f"Terminate refused: the FMU failed earlier ({reason}); reset it"
+        with pytest.raises(CosimulationError, match="failed earlier"):
+            unit.do_step(0.0, 0.01)
+        with pytest.raises(CosimulationError, match="failed earlier"):
+            unit.set("u", [1.0])
+        assert get_real(unit, "x") == (0, [3.0])  # the values of then, for debugging
+        unit.restore_state(good)  # a state saved before the error: the run goes on from it
+        unit.do_step(0.0, 0.01)
+        with pytest.raises(CosimulationError):
+            unit.do_step(0.5, 0.01)
+        unit.reset()
+        unit.initialize(0.0)
+        unit.do_step(0.0, 0.01)
+
+
+def test_fmi3_values_must_be_as_many_as_the_variables_have(units):
+    with Unit(units[3]["controller"], "counts") as unit:
+        unit.initialize(0.0)
+        values = (ctypes.c_double * 4)()
+        for refs, count in (([0, 0], 1), ([0], 2), ([0], 0), ([unit.refs("K2")[0]], 1)):
+            unit.reset()
+            unit.initialize(0.0)
+            references = (ctypes.c_uint * len(refs))(*refs)
+            assert raw(unit, "fmi3GetFloat64", references, len(refs), values, count) == ERROR, (refs, count)
+            assert "nValues" in unit.messages[-1].text
+

@@ -17,7 +17,7 @@ from fmu_hinf.core.scenario import Scenario
 from fmu_hinf.cosim.unit import Unit
 from fmu_hinf.fmu.interface import INTERFACES, dimensions, element_names
 
-FATAL = 4
+DISCARD, FATAL = 2, 4
 SCALARS = st.one_of(st.booleans(), st.integers(-10**20, 10**20), st.floats(allow_nan=True, allow_infinity=True),
                     st.text(max_size=6))
 JUNK = st.recursive(SCALARS, lambda inner: st.one_of(st.lists(inner, max_size=4),
@@ -87,6 +87,15 @@ def test_a_set_applies_exactly_its_value_or_refuses_by_name_and_changes_nothing(
     variables = INTERFACES[role].variables_for(dimensions(scenarios["example2"]))
     with Unit(every_variant["example2"][role], "property") as unit:
 
+        # FMI 2.0's state table has no getting before initialization mode (the native FMUs hold to it, FMI 3.0
+        # gives the start values): an instantiated FMU's values are read through initialization mode
+        strict = every_variant["example2"].variant == "native-fmi2"
+
+        def read(name, instantiated):
+            if instantiated and strict:
+                unit.enter_initialization(0.0)
+            return np.atleast_1d(unit.get(name)).ravel()
+
         @settings(max_examples=40, deadline=None)
         @given(data=st.data())
         def check(data):
@@ -97,7 +106,9 @@ def test_a_set_applies_exactly_its_value_or_refuses_by_name_and_changes_nothing(
             if phase == "stepping":
                 unit.call(f"{unit.prefix}ExitInitializationMode")
             variable = data.draw(st.sampled_from(variables))
-            before = np.atleast_1d(unit.get(variable.name)).ravel()
+            before = read(variable.name, phase == "instantiated")
+            if phase == "instantiated" and strict:
+                unit.reset()
             element = data.draw(st.integers(0, before.size - 1))
             value = data.draw(_value_of(variable))
             wanted = before.copy()
@@ -109,14 +120,15 @@ def test_a_set_applies_exactly_its_value_or_refuses_by_name_and_changes_nothing(
                 text = unit.messages[-1].text
                 names = [fmi_name for fmi_name, _ in element_names(variable.name, unit.shape(variable.name))]
                 assert any(name in text for name in names + [variable.name]), text
-                after = np.atleast_1d(unit.get(variable.name)).ravel()
+                # after an error the FMU gives its values wherever it was; after a discard it is where it was
+                after = read(variable.name, phase == "instantiated" and error.status == DISCARD)
                 # the refused element kept its value (elements before it in the same call may have been taken)
                 assert after[element] == before[element] or (np.isnan(after[element]) and np.isnan(before[element]))
             else:
                 assert variable.causality != "output", "an output was set"
                 if variable.type == "Real":
                     assert np.isfinite(value) and abs(value) <= 1e50
-                after = np.atleast_1d(unit.get(variable.name)).ravel()
+                after = read(variable.name, phase == "instantiated")
                 assert after[element] == wanted[element]
 
         check()

@@ -42,11 +42,9 @@ Status model_step(Instance *instance, double t, double h) {
 Status model_check(Instance *instance, int variable, int element, double value) {
     (void)element;
     if ((variable == V_seed || variable == V_path) && value < 0)
-        return instance_log(instance, STATUS_ERROR, "%s = %g rejected: must be >= 0", VARIABLES[variable].name, value),
-               STATUS_ERROR;
+        return instance_fail(instance, "%s = %g rejected: must be >= 0", VARIABLES[variable].name, value);
     if (variable == V_h && !(value > 0))
-        return instance_log(instance, STATUS_ERROR, "h = %g rejected: the communication step must be > 0", value),
-               STATUS_ERROR;
+        return instance_fail(instance, "h = %g rejected: the communication step must be > 0", value);
     return STATUS_OK;
 }
 

@@ -63,7 +63,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     component = (Component *)calloc(1, sizeof(Component));
     if (!component) return NULL;
     component->callbacks = *functions;
-    instance_init(&component->instance, instanceName, loggingOn, host_log, functions->componentEnvironment,
+    instance_init(&component->instance, 2, instanceName, loggingOn, host_log, functions->componentEnvironment,
                   &component->callbacks, NULL);
     return component;
 }
@@ -83,7 +83,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     CHECK(c);
     (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
-    return (fmi2Status)instance_setup(INSTANCE(c), startTime);
+    return (fmi2Status)instance_setup(INSTANCE(c), "SetupExperiment", startTime);
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
@@ -106,20 +106,40 @@ fmi2Status fmi2Reset(fmi2Component c) {
     return (fmi2Status)instance_reset(INSTANCE(c));
 }
 
+/* The call allowed now, its arrays given when it names any element, every value reference one of a variable of
+   its type: OK, or the instance failed with why not. */
+static Status check_references(Instance *instance, const char *call, Access access, const fmi2ValueReference vr[],
+                               size_t nvr, const void *values, VariableType type) {
+    size_t i;
+    if (instance_access(instance, call, access)) return STATUS_ERROR;
+    if (nvr && (!vr || !values))
+        return instance_fail(instance, "%s refused: no %s array given for nvr = %lu", call, vr ? "value" : "vr",
+                             (unsigned long)nvr);
+    for (i = 0; i < nvr; i++) {
+        int variable, element;
+        if (!locate(vr[i], &variable, &element))
+            return instance_fail(instance, "%s refused: %u is not a value reference of this FMU", call, vr[i]);
+        if (instance_check_variable(instance, call, variable, type)) return STATUS_ERROR;
+    }
+    return STATUS_OK;
+}
+
+static const char *NAMES[2][3] = {{"GetReal", "GetInteger", "GetBoolean"}, {"SetReal", "SetInteger", "SetBoolean"}};
+
 static fmi2Status get_values(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, VariableType type,
                              double *reals, fmi2Integer *integers) {
     Status worst = STATUS_OK;
     size_t i;
     CHECK(c);
+    if (check_references(INSTANCE(c), NAMES[0][type], ACCESS_GET, vr, nvr, reals ? (void *)reals : (void *)integers,
+                         type))
+        return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int variable, element;
+        int variable = 0, element = 0;
         double value = 0.0;
         Status status;
-        if (!locate(vr[i], &variable, &element)) {
-            instance_log(INSTANCE(c), STATUS_ERROR, "Get refused: %u is not a value reference of this FMU", vr[i]);
-            return fmi2Error;
-        }
-        status = instance_get(INSTANCE(c), variable, element, type, &value);
+        locate(vr[i], &variable, &element);
+        status = instance_get(INSTANCE(c), variable, element, &value);
         if (status >= STATUS_ERROR) return (fmi2Status)status;
         if (status > worst) worst = status;
         if (reals) reals[i] = value;
@@ -133,14 +153,14 @@ static fmi2Status set_values(fmi2Component c, const fmi2ValueReference vr[], siz
     Status worst = STATUS_OK;
     size_t i;
     CHECK(c);
+    if (check_references(INSTANCE(c), NAMES[1][type], ACCESS_SET, vr, nvr,
+                         reals ? (const void *)reals : (const void *)integers, type))
+        return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int variable, element;
+        int variable = 0, element = 0;
         Status status;
-        if (!locate(vr[i], &variable, &element)) {
-            instance_log(INSTANCE(c), STATUS_ERROR, "Set refused: %u is not a value reference of this FMU", vr[i]);
-            return fmi2Error;
-        }
-        status = instance_set(INSTANCE(c), variable, element, type, reals ? reals[i] : (double)integers[i]);
+        locate(vr[i], &variable, &element);
+        status = instance_set(INSTANCE(c), variable, element, reals ? reals[i] : (double)integers[i]);
         if (status >= STATUS_ERROR) return (fmi2Status)status;
         if (status > worst) worst = status;
     }
@@ -168,16 +188,19 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 static fmi2Status unsupported(fmi2Component c, const char *call) {
     CHECK(c);
-    instance_log(INSTANCE(c), STATUS_ERROR, "%s is not supported by %s", call, MODEL_IDENTIFIER_TEXT);
-    return fmi2Error;
+    return (fmi2Status)instance_fail(INSTANCE(c), "%s is not supported by %s", call, MODEL_IDENTIFIER_TEXT);
 }
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
     (void)vr, (void)value;
+    CHECK(c);
+    if (instance_access(INSTANCE(c), "GetString", ACCESS_GET)) return fmi2Error;
     return nvr ? unsupported(c, "fmi2GetString (the FMU has no String variables)") : fmi2OK;
 }
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
     (void)vr, (void)value;
+    CHECK(c);
+    if (instance_access(INSTANCE(c), "SetString", ACCESS_SET)) return fmi2Error;
     return nvr ? unsupported(c, "fmi2SetString (the FMU has no String variables)") : fmi2OK;
 }
 
@@ -250,8 +273,16 @@ fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *va
     (void)s, (void)value;
     return unsupported(c, "fmi2GetStatus (steps are never pending)");
 }
+/* FMI 2.0 allows the status functions after a step (stepComplete, stepFailed, stepInProgress) and after Terminate */
+static Status status_allowed(fmi2Component c, const char *call, const void *value) {
+    if (instance_require(INSTANCE(c), call, IN(PHASE_STEPPING) | IN(PHASE_TERMINATED), "after initialization only"))
+        return STATUS_ERROR;
+    return value ? STATUS_OK : instance_fail(INSTANCE(c), "%s refused: no place for the value", call);
+}
+
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     CHECK(c);
+    if (status_allowed(c, "GetRealStatus", value)) return fmi2Error;
     if (s == fmi2LastSuccessfulTime) {
         *value = INSTANCE(c)->s.time;
         return fmi2OK;
@@ -264,6 +295,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
 }
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     CHECK(c);
+    if (status_allowed(c, "GetBooleanStatus", value)) return fmi2Error;
     if (s == fmi2Terminated) {
         *value = fmi2False;
         return fmi2OK;

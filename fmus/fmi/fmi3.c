@@ -24,9 +24,8 @@ typedef struct {
 
 static fmi3Status unsupported(fmi3Instance c, const char *call) {
     CHECK(c);
-    instance_log(INSTANCE(c), STATUS_ERROR, "%s is not supported by %s (a co-simulation FMU of Float64, Int32 and "
-                 "Boolean variables)", call, MODEL_IDENTIFIER_TEXT);
-    return fmi3Error;
+    return (fmi3Status)instance_fail(INSTANCE(c), "%s is not supported by %s (a co-simulation FMU of Float64, Int32 "
+                                     "and Boolean variables)", call, MODEL_IDENTIFIER_TEXT);
 }
 
 const char *fmi3GetVersion(void) { return fmi3Version; }
@@ -59,7 +58,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     }
     component = (Component *)calloc(1, sizeof(Component));
     if (!component) return NULL;
-    instance_init(&component->instance, instanceName, loggingOn, host_log, instanceEnvironment, NULL,
+    instance_init(&component->instance, 3, instanceName, loggingOn, host_log, instanceEnvironment, NULL,
                   (void (*)(void))logMessage);
     return component;
 }
@@ -92,7 +91,8 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean toleranceDefi
     Status status;
     CHECK(c);
     (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
-    if ((status = instance_setup(INSTANCE(c), startTime)) != STATUS_OK) return (fmi3Status)status;
+    if ((status = instance_setup(INSTANCE(c), "EnterInitializationMode", startTime)) != STATUS_OK)
+        return (fmi3Status)status;
     return (fmi3Status)instance_enter_initialization(INSTANCE(c));
 }
 
@@ -115,42 +115,66 @@ fmi3Status fmi3Reset(fmi3Instance c) {
 
 /* -- values: each reference is a whole variable, its elements in row-major order ------------- */
 
+static const char *NAMES[2][3] = {{"GetFloat64", "GetInt32", "GetBoolean"}, {"SetFloat64", "SetInt32", "SetBoolean"}};
+
+/* The call allowed now, its arrays given when it transfers anything, every value reference one of a variable of its
+   type (or, for getting Float64, 0: time), and nValues the number of their elements: OK, or the instance failed with
+   why not. */
+static Status check_references(Instance *instance, const char *call, Access access, const fmi3ValueReference vr[],
+                               size_t nvr, const void *values, size_t nValues, VariableType type) {
+    size_t i, elements = 0;
+    if (instance_access(instance, call, access)) return STATUS_ERROR;
+    if ((nvr && !vr) || (nValues && !values))
+        return instance_fail(instance, "%s refused: no %s array given for %s = %lu", call, nvr && !vr ? "vr" : "value",
+                             nvr && !vr ? "nvr" : "nValues", (unsigned long)(nvr && !vr ? nvr : nValues));
+    for (i = 0; i < nvr; i++) {
+        if (vr[i] == 0 && type == TYPE_REAL && access == ACCESS_GET) { /* time */
+            elements++;
+            continue;
+        }
+        /* a value reference is an unsigned number: compared as one with the table before it indexes anything */
+        if (vr[i] == 0 || vr[i] > (fmi3ValueReference)NUMBER_OF_VARIABLES)
+            return instance_fail(instance, "%s refused: %u is not a value reference of a variable of this type", call,
+                                 vr[i]);
+        if (instance_check_variable(instance, call, (int)(vr[i] - 1), type)) return STATUS_ERROR;
+        elements += (size_t)VARIABLES[vr[i] - 1].count;
+    }
+    if (elements != nValues)
+        return instance_fail(instance, "%s refused: nValues = %lu, but the variables have %lu elements", call,
+                             (unsigned long)nValues, (unsigned long)elements);
+    return STATUS_OK;
+}
+
 static fmi3Status transfer(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, size_t nValues,
                            VariableType type, int set, double *reals, fmi3Int32 *integers, fmi3Boolean *booleans,
                            const double *in_reals, const fmi3Int32 *in_integers, const fmi3Boolean *in_booleans) {
     Instance *instance;
     Status worst = STATUS_OK;
     size_t i, position = 0;
+    const void *values = set ? (in_reals ? (const void *)in_reals : in_integers ? (const void *)in_integers
+                                                                                : (const void *)in_booleans)
+                             : (reals ? (const void *)reals : integers ? (const void *)integers
+                                                                       : (const void *)booleans);
     CHECK(c);
     instance = INSTANCE(c);
+    if (check_references(instance, NAMES[set][type], set ? ACCESS_SET : ACCESS_GET, vr, nvr, values, nValues, type))
+        return fmi3Error;
     for (i = 0; i < nvr; i++) {
         int variable, element;
-        if (vr[i] == 0 && type == TYPE_REAL && !set) { /* time */
-            if (position >= nValues) break;
+        if (vr[i] == 0) { /* time */
             reals[position++] = instance->s.time;
             continue;
-        }
-        /* a value reference is an unsigned number: compared as one with the table before it indexes anything */
-        if (vr[i] == 0 || vr[i] > (fmi3ValueReference)NUMBER_OF_VARIABLES || VARIABLES[vr[i] - 1].type != type) {
-            instance_log(instance, STATUS_ERROR, "%s refused: %u is not a value reference of a variable of this type",
-                         set ? "Set" : "Get", vr[i]);
-            return fmi3Error;
         }
         variable = (int)(vr[i] - 1);
         for (element = 0; element < VARIABLES[variable].count; element++, position++) {
             Status status;
             double value = 0.0;
-            if (position >= nValues) {
-                instance_log(instance, STATUS_ERROR, "%s refused: nValues = %zu is less than the elements of the "
-                             "variables", set ? "Set" : "Get", nValues);
-                return fmi3Error;
-            }
             if (set) {
                 value = in_reals ? in_reals[position] : in_integers ? (double)in_integers[position]
                                                                     : (double)(in_booleans[position] != 0);
-                status = instance_set(instance, variable, element, type, value);
+                status = instance_set(instance, variable, element, value);
             } else {
-                status = instance_get(instance, variable, element, type, &value);
+                status = instance_get(instance, variable, element, &value);
                 if (reals) reals[position] = value;
                 else if (integers) integers[position] = (fmi3Int32)value;
                 else booleans[position] = value != 0.0;
@@ -158,11 +182,6 @@ static fmi3Status transfer(fmi3Instance c, const fmi3ValueReference vr[], size_t
             if (status >= STATUS_ERROR) return (fmi3Status)status;
             if (status > worst) worst = status;
         }
-    }
-    if (position != nValues) {
-        instance_log(instance, STATUS_ERROR, "%s refused: nValues = %zu, but the variables have %zu elements",
-                     set ? "Set" : "Get", nValues, position);
-        return fmi3Error;
     }
     return (fmi3Status)worst;
 }
@@ -192,17 +211,22 @@ fmi3Status fmi3SetBoolean(fmi3Instance c, const fmi3ValueReference vr[], size_t 
     return transfer(c, vr, nvr, nValues, TYPE_BOOLEAN, 1, NULL, NULL, NULL, NULL, NULL, values);
 }
 
-/* the types this FMU has no variables of: empty calls succeed, others are refused */
+/* the types this FMU has no variables of: empty calls succeed where a get or set may be made, others are refused */
+static fmi3Status no_variables(fmi3Instance c, const char *call, Access access, size_t nvr, size_t nValues) {
+    CHECK(c);
+    if (instance_access(INSTANCE(c), call, access)) return fmi3Error;
+    return nvr || nValues ? unsupported(c, call) : fmi3OK;
+}
 #define NO_VARIABLES_OF(Type, CType)                                                                            \
     fmi3Status fmi3Get##Type(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, CType values[],          \
                              size_t nValues) {                                                                  \
-        (void)vr, (void)values, (void)nValues;                                                                  \
-        return nvr ? unsupported(c, "fmi3Get" #Type) : fmi3OK;                                                  \
+        (void)vr, (void)values;                                                                                 \
+        return no_variables(c, "fmi3Get" #Type, ACCESS_GET, nvr, nValues);                                      \
     }                                                                                                           \
     fmi3Status fmi3Set##Type(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const CType values[],    \
                              size_t nValues) {                                                                  \
-        (void)vr, (void)values, (void)nValues;                                                                  \
-        return nvr ? unsupported(c, "fmi3Set" #Type) : fmi3OK;                                                  \
+        (void)vr, (void)values;                                                                                 \
+        return no_variables(c, "fmi3Set" #Type, ACCESS_SET, nvr, nValues);                                      \
     }
 NO_VARIABLES_OF(Float32, fmi3Float32)
 NO_VARIABLES_OF(Int8, fmi3Int8)
@@ -217,13 +241,13 @@ NO_VARIABLES_OF(String, fmi3String)
 
 fmi3Status fmi3GetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, size_t valueSizes[],
                          fmi3Binary values[], size_t nValues) {
-    (void)vr, (void)valueSizes, (void)values, (void)nValues;
-    return nvr ? unsupported(c, "fmi3GetBinary") : fmi3OK;
+    (void)vr, (void)valueSizes, (void)values;
+    return no_variables(c, "fmi3GetBinary", ACCESS_GET, nvr, nValues);
 }
 fmi3Status fmi3SetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const size_t valueSizes[],
                          const fmi3Binary values[], size_t nValues) {
-    (void)vr, (void)valueSizes, (void)values, (void)nValues;
-    return nvr ? unsupported(c, "fmi3SetBinary") : fmi3OK;
+    (void)vr, (void)valueSizes, (void)values;
+    return no_variables(c, "fmi3SetBinary", ACCESS_SET, nvr, nValues);
 }
 fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Clock values[]) {
     (void)vr, (void)values;

@@ -1,6 +1,10 @@
 /* One instance of a native fmu-hinf FMU: the variables of its interface table, the model's own state, the
  * lifecycle, and the checks FMI asks for. fmi2.c and fmi3.c map the two APIs onto these functions; the
- * model (model.c, one per FMU) implements the model_* callbacks and nothing else. */
+ * model (model.c, one per FMU) implements the model_* callbacks and nothing else.
+ *
+ * Any call that returns an error leaves the instance failed (FMI 2.0's error state, FMI 3.0's Terminated after
+ * fmi3Error): from then on it gives its values (for debugging) and its FMU state, can be restored to an FMU state
+ * saved before, reset or freed, and refuses everything else, saying why it failed. */
 #ifndef FMU_HINF_INSTANCE_H
 #define FMU_HINF_INSTANCE_H
 
@@ -14,7 +18,8 @@ typedef enum { STATUS_OK, STATUS_WARNING, STATUS_DISCARD, STATUS_ERROR, STATUS_F
 typedef enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN } VariableType;
 typedef enum { CAUSALITY_PARAMETER, CAUSALITY_INPUT, CAUSALITY_OUTPUT } Causality;
 typedef enum { VARIABILITY_FIXED, VARIABILITY_TUNABLE, VARIABILITY_DISCRETE, VARIABILITY_CONTINUOUS } Variability;
-typedef enum { PHASE_INSTANTIATED, PHASE_INITIALIZATION, PHASE_STEPPING, PHASE_TERMINATED, PHASE_FAILED } Phase;
+typedef enum { PHASE_INSTANTIATED, PHASE_INITIALIZATION, PHASE_STEPPING, PHASE_TERMINATED, PHASE_FAILED,
+               PHASE_COUNT } Phase;
 
 typedef struct {
     const char *name;
@@ -49,6 +54,7 @@ typedef void (*LogFunction)(Instance *instance, Status status, const char *categ
 struct Instance {
     Snapshot s;
     char name[256];
+    int fmi;                         /* 2 or 3: where the two state tables differ */
     int logging_on;
     LogFunction log;                 /* the FMI version's logger */
     void *environment;               /* the host's environment pointer */
@@ -63,22 +69,31 @@ struct Instance {
 #define BOOLEAN(name) (instance->s.boolean[B_##name])
 #define MODEL (&instance->s.model)
 
-void instance_init(Instance *instance, const char *name, int logging_on, LogFunction log, void *environment,
+void instance_init(Instance *instance, int fmi, const char *name, int logging_on, LogFunction log, void *environment,
                    const void *host_callbacks, void (*host_logger)(void));
 /* Log a message (printf-style). Errors, warnings and discards always reach the host; OK only with logging on. */
 void instance_log(Instance *instance, Status status, const char *format, ...);
-/* Log an error and return STATUS_ERROR; the instance then refuses to step until it is reset. */
+/* Log an error and return STATUS_ERROR; the instance is failed until it is reset or restored (the first reason
+   is kept: a later refusal does not hide why it failed). */
 Status instance_fail(Instance *instance, const char *format, ...);
+/* The phases (a mask of IN(PHASE_...)) a call is allowed in: refuses it, failing the instance, otherwise. */
+Status instance_require(Instance *instance, const char *call, unsigned phases, const char *when);
+#define IN(phase) (1u << (phase))
+#define ANY_PHASE ((1u << PHASE_COUNT) - 1u)
 
-Status instance_setup(Instance *instance, double start_time);
+Status instance_setup(Instance *instance, const char *call, double start_time);
 Status instance_enter_initialization(Instance *instance);
 Status instance_exit_initialization(Instance *instance);
 Status instance_do_step(Instance *instance, double t, double h);
 Status instance_terminate(Instance *instance);
 Status instance_reset(Instance *instance);
 
-Status instance_get(Instance *instance, int variable, int element, VariableType type, double *value);
-Status instance_set(Instance *instance, int variable, int element, VariableType type, double value);
+/* Getting and setting: a call is first allowed (instance_access), then each variable's type is checked. */
+typedef enum { ACCESS_GET, ACCESS_SET } Access;
+Status instance_access(Instance *instance, const char *call, Access access);
+Status instance_check_variable(Instance *instance, const char *call, int variable, VariableType type);
+Status instance_get(Instance *instance, int variable, int element, double *value);
+Status instance_set(Instance *instance, int variable, int element, double value);
 
 /* FMU states: a header (this build's token) and a copy of the snapshot, so restoring is exact; the same bytes are
    the serialized form. A state of another FMU or another build is refused. */
