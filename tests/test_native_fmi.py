@@ -155,3 +155,34 @@ def test_fmi3_values_must_be_as_many_as_the_variables_have(units):
             assert raw(unit, "fmi3GetFloat64", references, len(refs), values, count) == ERROR, (refs, count)
             assert "nValues" in unit.messages[-1].text
 
+
+
+def _set_raw(unit: Unit, names_values: list) -> int:
+    """The status of one set call of several (Real) variables: [(name, values)], in one array, unchecked."""
+    refs, values = [], []
+    for name, value in names_values:
+        element_refs = unit.refs(name)
+        value = np.ravel(value).tolist()
+        refs += element_refs
+        values += value
+    references = (ctypes.c_uint * len(refs))(*refs)
+    buffer = (ctypes.c_double * len(values))(*values)
+    args = (references, len(refs), buffer) if unit.fmi == 2 else (references, len(refs), buffer, len(values))
+    return raw(unit, f"fmi{unit.fmi}Set{'Real' if unit.fmi == 2 else 'Float64'}", *args)
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+def test_a_set_with_one_value_refused_sets_none_of_them(units, fmi):
+    # check all, then apply all: a Discard used to come back with t_obs[1..12] already changed
+    with Unit(units[fmi]["controller"], "all-or-none") as unit:
+        unit.enter_initialization(0.0)
+        before = unit.get("t_obs").copy()
+        changed = before + 1e-3
+        changed[12] = float("nan")
+        assert _set_raw(unit, [("rho", 2.0), ("t_obs", changed)]) == DISCARD
+        assert "t_obs = nan rejected" in unit.messages[-1].text
+        assert np.array_equal(unit.get("t_obs"), before) and unit.get("rho") == 0.9
+        # and an error: T1 before tN is refused, so rho set in the same call is not
+        assert _set_raw(unit, [("rho", 2.0), ("T1", 0.5)]) == ERROR
+        assert "T1 = 0.5 rejected" in unit.messages[-1].text
+        assert get_real(unit, "rho") == (0, [0.9])

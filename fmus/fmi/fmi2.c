@@ -148,21 +148,27 @@ static fmi2Status get_values(fmi2Component c, const fmi2ValueReference vr[], siz
     return (fmi2Status)worst;
 }
 
+/* all or none: every element is checked before any is set */
 static fmi2Status set_values(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, VariableType type,
                              const double *reals, const fmi2Integer *integers) {
     Status worst = STATUS_OK;
     size_t i;
+    int variable = 0, element = 0;
     CHECK(c);
     if (check_references(INSTANCE(c), NAMES[1][type], ACCESS_SET, vr, nvr,
                          reals ? (const void *)reals : (const void *)integers, type))
         return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int variable = 0, element = 0;
         Status status;
         locate(vr[i], &variable, &element);
-        status = instance_set(INSTANCE(c), variable, element, reals ? reals[i] : (double)integers[i]);
+        status = instance_check_set(INSTANCE(c), variable, element, reals ? reals[i] : (double)integers[i]);
         if (status >= STATUS_ERROR) return (fmi2Status)status;
         if (status > worst) worst = status;
+    }
+    if (worst == STATUS_DISCARD) return fmi2Discard; /* a value refused (and logged): none is set */
+    for (i = 0; i < nvr; i++) {
+        locate(vr[i], &variable, &element);
+        instance_apply_set(INSTANCE(c), variable, element, reals ? reals[i] : (double)integers[i]);
     }
     return (fmi2Status)worst;
 }

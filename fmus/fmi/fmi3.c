@@ -145,12 +145,17 @@ static Status check_references(Instance *instance, const char *call, Access acce
     return STATUS_OK;
 }
 
+static double value_at(size_t position, const double *reals, const fmi3Int32 *integers, const fmi3Boolean *booleans) {
+    return reals ? reals[position] : integers ? (double)integers[position] : (double)(booleans[position] != 0);
+}
+
 static fmi3Status transfer(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, size_t nValues,
                            VariableType type, int set, double *reals, fmi3Int32 *integers, fmi3Boolean *booleans,
                            const double *in_reals, const fmi3Int32 *in_integers, const fmi3Boolean *in_booleans) {
     Instance *instance;
     Status worst = STATUS_OK;
-    size_t i, position = 0;
+    size_t i, position;
+    int pass;
     const void *values = set ? (in_reals ? (const void *)in_reals : in_integers ? (const void *)in_integers
                                                                                 : (const void *)in_booleans)
                              : (reals ? (const void *)reals : integers ? (const void *)integers
@@ -159,29 +164,35 @@ static fmi3Status transfer(fmi3Instance c, const fmi3ValueReference vr[], size_t
     instance = INSTANCE(c);
     if (check_references(instance, NAMES[set][type], set ? ACCESS_SET : ACCESS_GET, vr, nvr, values, nValues, type))
         return fmi3Error;
-    for (i = 0; i < nvr; i++) {
-        int variable, element;
-        if (vr[i] == 0) { /* time */
-            reals[position++] = instance->s.time;
-            continue;
-        }
-        variable = (int)(vr[i] - 1);
-        for (element = 0; element < VARIABLES[variable].count; element++, position++) {
-            Status status;
-            double value = 0.0;
-            if (set) {
-                value = in_reals ? in_reals[position] : in_integers ? (double)in_integers[position]
-                                                                    : (double)(in_booleans[position] != 0);
-                status = instance_set(instance, variable, element, value);
-            } else {
-                status = instance_get(instance, variable, element, &value);
-                if (reals) reals[position] = value;
-                else if (integers) integers[position] = (fmi3Int32)value;
-                else booleans[position] = value != 0.0;
+    /* a set is all or none: its first pass checks every element, its second sets them */
+    for (pass = set ? 0 : 1; pass < 2; pass++) {
+        for (i = 0, position = 0; i < nvr; i++) {
+            int variable, element;
+            if (vr[i] == 0) { /* time */
+                reals[position++] = instance->s.time;
+                continue;
             }
-            if (status >= STATUS_ERROR) return (fmi3Status)status;
-            if (status > worst) worst = status;
+            variable = (int)(vr[i] - 1);
+            for (element = 0; element < VARIABLES[variable].count; element++, position++) {
+                Status status = STATUS_OK;
+                double value = 0.0;
+                if (set && pass) {
+                    instance_apply_set(instance, variable, element, value_at(position, in_reals, in_integers,
+                                                                             in_booleans));
+                } else if (set) {
+                    status = instance_check_set(instance, variable, element,
+                                                value_at(position, in_reals, in_integers, in_booleans));
+                } else {
+                    status = instance_get(instance, variable, element, &value);
+                    if (reals) reals[position] = value;
+                    else if (integers) integers[position] = (fmi3Int32)value;
+                    else booleans[position] = value != 0.0;
+                }
+                if (status >= STATUS_ERROR) return (fmi3Status)status;
+                if (status > worst) worst = status;
+            }
         }
+        if (worst == STATUS_DISCARD) return fmi3Discard; /* a value refused: none is set */
     }
     return (fmi3Status)worst;
 }

@@ -161,9 +161,8 @@ Status instance_get(Instance *instance, int variable, int element, double *value
     return status;
 }
 
-Status instance_set(Instance *instance, int variable, int element, double value) {
+Status instance_check_set(Instance *instance, int variable, int element, double value) {
     const VariableInfo *info = &VARIABLES[variable];
-    Status status;
     if (info->causality == CAUSALITY_OUTPUT)
         return instance_fail(instance, "Set refused: %s is an output of %s; only its inputs and parameters can be "
                              "set", info->name, MODEL_IDENTIFIER_TEXT);
@@ -178,14 +177,17 @@ Status instance_set(Instance *instance, int variable, int element, double value)
     }
     if (info->options && (value < 1 || value > info->options))
         return instance_fail(instance, "%s = %g rejected: choose one of %s", info->name, value, info->legend);
-    if ((status = model_check(instance, variable, element, value)) >= STATUS_ERROR) return status;
+    return model_check(instance, variable, element, value);
+}
+
+void instance_apply_set(Instance *instance, int variable, int element, double value) {
+    const VariableInfo *info = &VARIABLES[variable];
     switch (info->type) {
     case TYPE_REAL: instance->s.real[info->offset + element] = value; break;
     case TYPE_INTEGER: instance->s.integer[info->offset + element] = (int)value; break;
     default: instance->s.boolean[info->offset + element] = value != 0; break;
     }
     model_after_set(instance, variable, element);
-    return status;
 }
 
 /* A serialized state: magic, its size, the build's token, then the snapshot. */

@@ -88,12 +88,15 @@ Status instance_do_step(Instance *instance, double t, double h);
 Status instance_terminate(Instance *instance);
 Status instance_reset(Instance *instance);
 
-/* Getting and setting: a call is first allowed (instance_access), then each variable's type is checked. */
+/* Getting and setting: a call is first allowed (instance_access), then each variable's type is checked. A set is
+   all or none: every element is checked (instance_check_set: OK, STATUS_DISCARD for a value refused but kept, or a
+   failure), and only when all of them pass are they applied (instance_apply_set). */
 typedef enum { ACCESS_GET, ACCESS_SET } Access;
 Status instance_access(Instance *instance, const char *call, Access access);
 Status instance_check_variable(Instance *instance, const char *call, int variable, VariableType type);
 Status instance_get(Instance *instance, int variable, int element, double *value);
-Status instance_set(Instance *instance, int variable, int element, double value);
+Status instance_check_set(Instance *instance, int variable, int element, double value);
+void instance_apply_set(Instance *instance, int variable, int element, double value);
 
 /* FMU states: a header (this build's token) and a copy of the snapshot, so restoring is exact; the same bytes are
    the serialized form. A state of another FMU or another build is refused. */
