@@ -186,3 +186,57 @@ def test_a_set_with_one_value_refused_sets_none_of_them(units, fmi):
         assert _set_raw(unit, [("rho", 2.0), ("T1", 0.5)]) == ERROR
         assert "T1 = 0.5 rejected" in unit.messages[-1].text
         assert get_real(unit, "rho") == (0, [0.9])
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+@pytest.mark.parametrize("t", [float("inf"), float("-inf"), float("nan"), 1e9, 0.5])
+def test_a_step_from_another_time_than_the_fmus_is_refused(units, fmi, t):
+    # |inf - 0.01| <= 1e-9 * inf: a step from t = +-inf passed the "steps must follow each other" test
+    with Unit(units[fmi]["plant"], "times") as unit:
+        unit.initialize(0.0)
+        unit.do_step(0.0, 0.01)
+        with pytest.raises(CosimulationError) as info:
+            unit.do_step(t, 0.01)
+        assert info.value.status == ERROR
+        assert "DoStep refused: the step starts at t = " in unit.messages[-1].text
+        assert "but the FMU is at t = 0.01 (steps must follow each other)" in unit.messages[-1].text
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+@pytest.mark.parametrize("start, h, reason", [
+    (1e308, 1e308, "DoStep refused: the step from t = 1e+308 by h = 1e+308 ends beyond the largest double"),
+    (1e100, 1.0, "DoStep refused: the step size h = 1 is below the resolution of a double at t = 1e+100 (t + h == t)"),
+], ids=["overflow", "no-advance"])
+def test_a_step_whose_end_is_not_a_later_time_is_refused(units, fmi, start, h, reason):
+    with Unit(units[fmi]["plant"], "far") as unit:
+        unit.initialize(start)
+        with pytest.raises(CosimulationError) as info:
+            unit.do_step(start, h)
+        assert info.value.status == ERROR and unit.messages[-1].text == reason
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+@pytest.mark.parametrize("parameters", [{"h": 1e-300}, {"t_obs": np.append(np.linspace(0.0, 0.95, 20), 1e44)}],
+                         ids=["h", "t_obs"])
+def test_a_grid_of_more_steps_than_it_holds_is_refused_when_initialization_ends(units, fmi, parameters):
+    # (long) of 1e300 steps between two events was undefined behaviour in timegrid.c
+    with Unit(units[fmi]["exogenous"], "grid") as unit:
+        unit.enter_initialization(0.0)
+        for name, value in parameters.items():
+            unit.set(name, value)
+        with pytest.raises(CosimulationError) as info:
+            unit.call(f"fmi{fmi}ExitInitializationMode")
+        assert info.value.status == ERROR
+        assert unit.messages[-1].text.startswith("h, t_obs, T1, Tf: the communication grid would have ")
+        assert "; it holds at most 2147483647 steps between two events" in unit.messages[-1].text
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+def test_a_source_started_far_beyond_its_grid_draws_for_a_step_of_h(units, fmi):
+    # off the grid a time is itself and its step is h (fmu_hinf.core.grid.locate); the index of the grid point
+    # near t = 1e100 was a (long) cast of 1e102
+    with Unit(units[fmi]["exogenous"], "far") as unit:
+        unit.initialize(1e100)
+        assert np.isfinite(unit.get("dW"))
+        unit.do_step(1e100, 1e91)
+        assert np.isfinite(unit.get("dW"))

@@ -22,11 +22,17 @@ Status model_start(Instance *instance) {
     ModelState *m = MODEL;
     unsigned long long seed = (unsigned long long)INTEGER(seed), path = (unsigned long long)INTEGER(path);
     unsigned long long source = BOOLEAN(antithetic) ? path - path % 2 : path;
-    int k;
+    int k, segment;
+    double most;
     m->sign = BOOLEAN(antithetic) && path % 2 ? -1.0 : 1.0;
     stream_seed(&m->brownian, seed, PURPOSE_BROWNIAN, source);
     for (k = 0; k < 3; k++) signal_start(&SIGNAL_SPECS[k], &m->memory[k], seed, path);
     m->event_count = grid_events(REAL(t_obs), DIM_samples, REAL(T1)[0], REAL(Tf)[0], m->events);
+    most = grid_most_steps(m->events, m->event_count, REAL(h)[0], &segment);
+    if (!(most <= (double)GRID_MAX_STEPS)) /* refused before any arithmetic on the grid */
+        return instance_fail(instance, "h, t_obs, T1, Tf: the communication grid would have %g steps of h = %g "
+                             "between its events %g and %g; it holds at most %ld steps between two events", most,
+                             REAL(h)[0], m->events[segment], m->events[segment + 1], GRID_MAX_STEPS);
     draw(instance, instance->s.time);
     return STATUS_OK;
 }

@@ -98,13 +98,21 @@ Status instance_exit_initialization(Instance *instance) {
 
 Status instance_do_step(Instance *instance, double t, double h) {
     Status status;
+    double now = instance->s.time;
     if (instance_require(instance, "DoStep", IN(PHASE_STEPPING), "after initialization only")) return STATUS_ERROR;
+    /* every time is checked before any arithmetic on it */
     if (!(h > 0.0) || !isfinite(h))
         return instance_fail(instance, "DoStep refused: the communication step size must be > 0 and finite, got "
                              "%.17g", h);
-    if (!(fabs(t - instance->s.time) <= TIME_TOLERANCE * fmax(1.0, fmax(fabs(t), fabs(instance->s.time)))))
+    if (!isfinite(t) || !(fabs(t - now) <= TIME_TOLERANCE * fmax(1.0, fmax(fabs(t), fabs(now)))))
         return instance_fail(instance, "DoStep refused: the step starts at t = %.17g, but the FMU is at t = %.17g "
-                             "(steps must follow each other)", t, instance->s.time);
+                             "(steps must follow each other)", t, now);
+    if (!isfinite(t + h))
+        return instance_fail(instance, "DoStep refused: the step from t = %.17g by h = %.17g ends beyond the largest "
+                             "double", t, h);
+    if (t + h == t)
+        return instance_fail(instance, "DoStep refused: the step size h = %.17g is below the resolution of a double at "
+                             "t = %.17g (t + h == t)", h, t);
     status = model_step(instance, t, h);
     if (status >= STATUS_ERROR) return status;
     instance->s.time = t + h;

@@ -27,9 +27,24 @@ int grid_events(const double *times, int samples, double T1, double Tf, double *
     return count ? j : 0;
 }
 
-/* the number of steps between two events: the last one shortened to land on the second */
+static double steps_between(double start, double stop, double h) { return ceil((stop - start) / h - TIME_TOLERANCE); }
+
+double grid_most_steps(const double *events, int count, double h, int *segment) {
+    double most = 1.0;
+    int s;
+    *segment = 0;
+    for (s = 0; s + 1 < count; s++) {
+        double steps = steps_between(events[s], events[s + 1], h);
+        if (!(steps <= most)) most = steps, *segment = s; /* a NaN is more than any grid holds */
+    }
+    return most;
+}
+
+/* the number of steps between two events: the last one shortened to land on the second (at most GRID_MAX_STEPS,
+   and no cast of what a long cannot hold) */
 static long segment_steps(double start, double stop, double h) {
-    double count = ceil((stop - start) / h - TIME_TOLERANCE);
+    double count = steps_between(start, stop, h);
+    if (!(count < (double)GRID_MAX_STEPS)) return GRID_MAX_STEPS;
     return count < 1 ? 1 : (long)count;
 }
 
@@ -51,7 +66,9 @@ void grid_locate(const double *events, int count, double h, double t, double *po
     } else {
         while (s + 1 < count - 1 && events[s + 1] <= t) s++;
         steps = segment_steps(events[s], events[s + 1], h);
-        j0 = (long)floor((t - events[s]) / h);
+        /* the index of the point below t; beyond three steps outside the segment no candidate is in it, so bounding
+           it there gives the same points, and a cast of any t (far, infinite or not a number) is defined */
+        j0 = (long)fmax(-3.0, fmin(floor((t - events[s]) / h), (double)steps + 3.0));
         for (j = j0 - 1; j <= j0 + 2; j++) {
             if (j < 0 || j > steps) continue;
             values[n] = point_at(events, h, s, steps, j);
