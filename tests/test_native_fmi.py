@@ -240,3 +240,84 @@ def test_a_source_started_far_beyond_its_grid_draws_for_a_step_of_h(units, fmi):
         assert np.isfinite(unit.get("dW"))
         unit.do_step(1e100, 1e91)
         assert np.isfinite(unit.get("dW"))
+
+
+# -- FMU states: the serialized form is the header (magic, size, token: 72 bytes), the snapshot (time, then the
+# phase as a 4-byte int, ...) and an FNV-1a checksum of all bytes before it, the last 8 (fmus/fmi/instance.h)
+
+HEADER = 72
+
+
+def seal(state: bytearray) -> bytes:
+    """The state with its checksum made good again: a corrupted field the checksum does not catch."""
+    value = 14695981039346656037
+    for byte in state[:-8]:
+        value = ((value ^ byte) * 1099511628211) % 2**64
+    state[-8:] = value.to_bytes(8, sys.byteorder)
+    return bytes(state)
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+@pytest.mark.parametrize("role", ["controller", "exogenous"])
+def test_a_state_with_one_byte_flipped_is_refused(units, fmi, role):
+    with Unit(units[fmi][role], "flipped") as unit:
+        unit.initialize(0.0)
+        unit.do_step(0.0, 0.01)
+        state = bytearray(unit.save_state())
+        for at in (HEADER + 3, len(state) // 2, len(state) - 9, len(state) - 1):
+            corrupted = bytearray(state)
+            corrupted[at] ^= 0x10
+            with pytest.raises(CosimulationError):
+                unit.restore_state(bytes(corrupted))
+            assert "the FMU state is corrupted (its checksum does not match its bytes)" in unit.messages[-1].text
+            unit.restore_state(bytes(state))  # and the good one is still taken
+        unit.do_step(0.01, 0.01)
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+@pytest.mark.parametrize("at, value, reason", [
+    (HEADER + 8, (0x7FFFFFFF).to_bytes(4, sys.byteorder), "its phase is 2147483647, not a phase (0 ... 4)"),
+    (HEADER, np.float64("nan").tobytes(), "its time nan is not finite"),
+], ids=["phase", "time"])
+def test_a_state_with_a_bad_field_behind_a_good_checksum_is_refused_by_the_field(units, fmi, at, value, reason):
+    # the phase indexed the phase names, and a NaN time reached the grid's casts (in a fresh interpreter: taken, such
+    # a state crashes its host)
+    with Unit(units[fmi]["plant"], "field") as unit:
+        unit.initialize(0.0)
+        state = bytearray(unit.save_state())
+    state[at:at + len(value)] = value
+    found = _isolated("""
+        with Unit(path, "field") as unit:
+            try:
+                unit.restore_state(bytes.fromhex(state))
+                unit.do_step(0.0, 0.01)
+            except Exception:
+                pass
+            print(json.dumps(unit.messages[-1].text if unit.messages else ""))
+    """, path=str(units[fmi]["plant"]), state=seal(state).hex())
+    assert found == f"DeserializeFMUState refused: the FMU state is corrupted: {reason}"
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+def test_the_size_of_no_state_is_an_error(units, fmi):
+    with Unit(units[fmi]["plant"], "size") as unit:
+        size = ctypes.c_size_t(0)
+        name = "fmi2SerializedFMUstateSize" if fmi == 2 else "fmi3SerializedFMUStateSize"
+        assert raw(unit, name, None, ctypes.byref(size)) == ERROR
+        assert unit.messages[-1].text == "SerializedFMUStateSize refused: no state given"
+
+
+@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+def test_a_failed_state_keeps_its_reason_through_a_reset_and_into_another_instance(units, fmi):
+    with Unit(units[fmi]["plant"], "one") as one, Unit(units[fmi]["plant"], "two") as two:
+        one.initialize(0.0)
+        with pytest.raises(CosimulationError):
+            one.do_step(0.5, 0.01)
+        reason = one.messages[-1].text
+        failed = one.save_state()
+        one.reset()
+        for unit in (one, two):
+            unit.restore_state(failed)
+            with pytest.raises(CosimulationError):
+                unit.do_step(0.0, 0.01)
+            assert unit.messages[-1].text == f"DoStep refused: the FMU failed earlier ({reason}); reset it"

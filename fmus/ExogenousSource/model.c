@@ -1,6 +1,7 @@
 /* ExogenousSource: dW over the step that starts at t, drawn for the step the fmu-hinf grid takes from there, and
  * the disturbances held over that step -- the numbers of the engine and the fmpy master, bit for bit. */
 #include <math.h>
+#include <stdio.h>
 
 #include "instance.h"
 #include "signals.h"
@@ -59,4 +60,26 @@ void model_after_set(Instance *instance, int variable, int element) { (void)inst
 Status model_before_get(Instance *instance) {
     (void)instance;
     return STATUS_OK;
+}
+
+int model_validate(const Instance *instance, char *why, size_t size) {
+    const ModelState *m = MODEL;
+    int i, segment;
+    if (INTEGER(seed) < 0 || INTEGER(path) < 0) return snprintf(why, size, "its seed or path is negative"), 1;
+    if (!(REAL(h)[0] > 0.0)) return snprintf(why, size, "its h = %g is not > 0", REAL(h)[0]), 1;
+    if (m->sign != 1.0 && m->sign != -1.0 && m->sign != 0.0) return snprintf(why, size, "its sign is %g", m->sign), 1;
+    if (!(isfinite(m->drawn_step) && m->drawn_step >= 0.0))
+        return snprintf(why, size, "its drawn step %g is not a step size", m->drawn_step), 1;
+    if (m->event_count < 0 || m->event_count > DIM_samples + 2)
+        return snprintf(why, size, "its event count %d is not within 0 ... %d", m->event_count, DIM_samples + 2), 1;
+    for (i = 0; i < m->event_count; i++)
+        if (!isfinite(m->events[i]) || (i && !(m->events[i] > m->events[i - 1])))
+            return snprintf(why, size, "its grid events are not finite and increasing"), 1;
+    if (m->event_count && !(grid_most_steps(m->events, m->event_count, REAL(h)[0], &segment) <= (double)GRID_MAX_STEPS))
+        return snprintf(why, size, "its grid has more steps than it holds"), 1;
+    for (i = 0; i < 3; i++)
+        if ((m->memory[i].started != 0 && m->memory[i].started != 1) || !isfinite(m->memory[i].last_time) ||
+            !instance_finite(DIM_nv, m->state[i]))
+            return snprintf(why, size, "the memory of signal v%d is not one it can have", i + 1), 1;
+    return 0;
 }

@@ -2,6 +2,7 @@
  * K3 at T1 (fmu_hinf.dynamics.controller). Its outputs answer a complete set of inputs: read after every element
  * of x and xr was set at t, they are u(t); read before that, they answer the previous point. */
 #include <math.h>
+#include <stdio.h>
 #include <string.h>
 
 #include "instance.h"
@@ -168,4 +169,27 @@ void model_after_set(Instance *instance, int variable, int element) {
 
 Status model_before_get(Instance *instance) {
     return inputs_complete(instance) ? evaluate(instance, instance->s.time) : STATUS_OK;
+}
+
+static int flag(int value) { return value == 0 || value == 1; }
+
+int model_validate(const Instance *instance, char *why, size_t size) {
+    const ModelState *m = MODEL;
+    int i;
+    if (m->recorded < 0 || m->recorded > SAMPLES)
+        return snprintf(why, size, "its count of recorded samples %d is not within 0 ... %d", m->recorded, SAMPLES), 1;
+    if (!flag(m->evaluated) || !flag(m->designed) || !flag(m->worst_case))
+        return snprintf(why, size, "its evaluated, designed or worst_case flag is not 0 or 1"), 1;
+    for (i = 0; i < INPUT_ELEMENTS; i++)
+        if (!flag(m->given[i]) || !isfinite(m->given_at[i]) || !isfinite(m->evaluated_inputs[i]))
+            return snprintf(why, size, "what it knows of input element %d is not a value it can have", i + 1), 1;
+    if (!isfinite(m->evaluated_time) || !instance_finite(SAMPLES, m->sample_times) ||
+        !instance_finite(SAMPLES * N, m->samples) || !instance_finite(NV * DIM_n2, m->L2) ||
+        !instance_finite(NV * DIM_n2, m->L3))
+        return snprintf(why, size, "its samples, times or worst-case gains are not finite"), 1;
+    if (INTEGER(stage) < 0 || INTEGER(stage) > 3 || INTEGER(samples_recorded) < 0 ||
+        INTEGER(samples_recorded) > SAMPLES)
+        return snprintf(why, size, "its stage %d or samples_recorded %d is not one it can have", INTEGER(stage),
+                        INTEGER(samples_recorded)), 1;
+    return 0;
 }

@@ -1,6 +1,7 @@
 /* ReferenceTrajectory: dxr/dt = Ar xr + B3 v3, stepped exactly for v3 held over the step; up to tN it replays
  * the observed samples when asked to (fmu_hinf.dynamics.sde.reference_next). */
 #include <math.h>
+#include <stdio.h>
 #include <string.h>
 
 #include "instance.h"
@@ -84,4 +85,13 @@ void model_after_set(Instance *instance, int variable, int element) {
 Status model_before_get(Instance *instance) {
     (void)instance;
     return STATUS_OK;
+}
+
+int model_validate(const Instance *instance, char *why, size_t size) {
+    const ModelState *m = MODEL;
+    if (!(isfinite(m->step) && m->step >= 0.0))
+        return snprintf(why, size, "its propagators' step %g is not a step size", m->step), 1;
+    if (!instance_finite(N * N, m->Phi) || !instance_finite(N * NV3, m->Gamma))
+        return snprintf(why, size, "its propagators Phi, Gamma are not finite"), 1;
+    return 0;
 }

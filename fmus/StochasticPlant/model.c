@@ -54,3 +54,8 @@ Status model_before_get(Instance *instance) {
     (void)instance;
     return STATUS_OK;
 }
+
+int model_validate(const Instance *instance, char *why, size_t size) {
+    (void)instance, (void)why, (void)size; /* the plant's whole state is its variables */
+    return 0;
+}

@@ -230,9 +230,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
     CHECK(c);
-    (void)state;
-    *size = instance_state_size();
-    return fmi2OK;
+    return (fmi2Status)instance_state_size_of(INSTANCE(c), state, size);
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[], size_t size) {

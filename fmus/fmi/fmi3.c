@@ -302,9 +302,7 @@ fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *state) {
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState state, size_t *size) {
     CHECK(c);
-    (void)state;
-    *size = instance_state_size();
-    return fmi3OK;
+    return (fmi3Status)instance_state_size_of(INSTANCE(c), state, size);
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState state, fmi3Byte serializedState[], size_t size) {

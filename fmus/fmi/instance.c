@@ -3,6 +3,7 @@
 
 #include <math.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -45,23 +46,30 @@ void instance_log(Instance *instance, Status status, const char *format, ...) {
 }
 
 Status instance_fail(Instance *instance, const char *format, ...) {
-    char message[sizeof instance->failure];
+    char message[sizeof instance->s.failure];
     va_list args;
     va_start(args, format);
     vsnprintf(message, sizeof message, format, args);
     va_end(args);
     if (instance->s.phase != PHASE_FAILED) {
-        memcpy(instance->failure, message, sizeof message);
+        memcpy(instance->s.failure, message, sizeof message);
         instance->s.phase = PHASE_FAILED;
     }
     instance_log(instance, STATUS_ERROR, "%s", message);
     return STATUS_ERROR;
 }
 
+int instance_finite(int count, const double *values) {
+    int i;
+    for (i = 0; i < count; i++)
+        if (!isfinite(values[i])) return 0;
+    return 1;
+}
+
 Status instance_require(Instance *instance, const char *call, unsigned phases, const char *when) {
     if (phases & IN(instance->s.phase)) return STATUS_OK;
     if (instance->s.phase == PHASE_FAILED)
-        return instance_fail(instance, "%s refused: the FMU failed earlier (%s); reset it", call, instance->failure);
+        return instance_fail(instance, "%s refused: the FMU failed earlier (%s); reset it", call, instance->s.failure);
     return instance_fail(instance, "%s refused: it is allowed %s, and the FMU is %s", call, when,
                          PHASE_NAMES[instance->s.phase]);
 }
@@ -198,36 +206,104 @@ void instance_apply_set(Instance *instance, int variable, int element, double va
     model_after_set(instance, variable, element);
 }
 
-/* A serialized state: magic, its size, the build's token, then the snapshot. */
+/* A serialized state: magic, the snapshot's size, the build's token, then the snapshot, then the checksum. */
 typedef struct {
     unsigned int magic, size;
     char token[64];
 } StateHeader;
 
-size_t instance_state_size(void) { return sizeof(StateHeader) + sizeof(Snapshot); }
+#define CHECKSUM_AT (sizeof(StateHeader) + sizeof(Snapshot))
+
+size_t instance_state_size(void) { return CHECKSUM_AT + sizeof(uint64_t); }
+
+/* FNV-1a, 64 bits: any change of one byte changes it */
+static uint64_t checksum(const unsigned char *bytes, size_t count) {
+    uint64_t hash = UINT64_C(14695981039346656037);
+    size_t i;
+    for (i = 0; i < count; i++) {
+        hash ^= bytes[i];
+        hash *= UINT64_C(1099511628211);
+    }
+    return hash;
+}
 
 static void save(const Instance *instance, unsigned char *bytes) {
     StateHeader header;
+    uint64_t sum;
     memset(&header, 0, sizeof header);
     header.magic = STATE_MAGIC;
     header.size = (unsigned int)sizeof(Snapshot);
     snprintf(header.token, sizeof header.token, "%s", INSTANTIATION_TOKEN);
     memcpy(bytes, &header, sizeof header);
     memcpy(bytes + sizeof header, &instance->s, sizeof(Snapshot));
+    sum = checksum(bytes, CHECKSUM_AT);
+    memcpy(bytes + CHECKSUM_AT, &sum, sizeof sum);
 }
 
-static Status restore(Instance *instance, const unsigned char *bytes, size_t size) {
-    StateHeader header;
-    if (size != instance_state_size()) {
-        return instance_fail(instance, "the FMU state has %lu bytes; this FMU's states have %lu", (unsigned long)size,
-                             (unsigned long)instance_state_size());
+/* Every field of the snapshot in the instance is one this FMU could have been in: 0, or nonzero with why not. */
+static int invalid_field(const Instance *instance, char *why, size_t size) {
+    const Snapshot *s = &instance->s;
+    int v, k;
+    if (s->phase < 0 || s->phase >= PHASE_COUNT)
+        return snprintf(why, size, "its phase is %d, not a phase (0 ... %d)", s->phase, PHASE_COUNT - 1), 1;
+    if (!isfinite(s->time)) return snprintf(why, size, "its time %g is not finite", s->time), 1;
+    if (!memchr(s->failure, '\0', sizeof s->failure)) return snprintf(why, size, "its failure text has no end"), 1;
+    for (v = 0; v < NUMBER_OF_VARIABLES; v++) {
+        const VariableInfo *info = &VARIABLES[v];
+        for (k = 0; k < info->count; k++) {
+            int at = info->offset + k;
+            if (info->type == TYPE_REAL) {
+                double value = s->real[at];
+                int output = info->causality == CAUSALITY_OUTPUT;
+                /* an output may have overflowed in the step that failed; nothing else is ever not finite */
+                if (!(output ? isfinite(value) || s->phase == PHASE_FAILED : isfinite(value) && fabs(value) <=
+                      LARGEST_VALUE))
+                    return snprintf(why, size, "%s (element %d) = %g is not a value it can have", info->name, k + 1,
+                                    value), 1;
+            } else if (info->type == TYPE_INTEGER) {
+                if (info->options && (s->integer[at] < 1 || s->integer[at] > info->options))
+                    return snprintf(why, size, "%s = %d is not one of its codes 1 ... %d", info->name, s->integer[at],
+                                    info->options), 1;
+            } else if (s->boolean[at] != 0 && s->boolean[at] != 1) {
+                return snprintf(why, size, "%s = %d is not a Boolean (0 or 1)", info->name, s->boolean[at]), 1;
+            }
+        }
     }
+    return model_validate(instance, why, size);
+}
+
+/* Check a state and copy it into the instance; on any failure the instance keeps its snapshot and fails. */
+static Status restore(Instance *instance, const char *call, const unsigned char *bytes, size_t size) {
+    StateHeader header;
+    uint64_t sum;
+    char why[512];
+    Snapshot kept;
+    if (size != instance_state_size())
+        return instance_fail(instance, "%s refused: the FMU state has %lu bytes; this FMU's states have %lu", call,
+                             (unsigned long)size, (unsigned long)instance_state_size());
     memcpy(&header, bytes, sizeof header);
     if (header.magic != STATE_MAGIC || header.size != sizeof(Snapshot) ||
-        strncmp(header.token, INSTANTIATION_TOKEN, sizeof header.token - 1) != 0) {
-        return instance_fail(instance, "the FMU state was saved by another FMU (or another build of it)");
-    }
+        strncmp(header.token, INSTANTIATION_TOKEN, sizeof header.token - 1) != 0)
+        return instance_fail(instance, "%s refused: the FMU state was saved by another FMU (or another build of it)",
+                             call);
+    memcpy(&sum, bytes + CHECKSUM_AT, sizeof sum);
+    if (sum != checksum(bytes, CHECKSUM_AT))
+        return instance_fail(instance, "%s refused: the FMU state is corrupted (its checksum does not match its "
+                             "bytes)", call);
+    memcpy(&kept, &instance->s, sizeof kept);
     memcpy(&instance->s, bytes + sizeof header, sizeof(Snapshot));
+    if (invalid_field(instance, why, sizeof why)) {
+        memcpy(&instance->s, &kept, sizeof kept);
+        return instance_fail(instance, "%s refused: the FMU state is corrupted: %s", call, why);
+    }
+    return STATUS_OK;
+}
+
+Status instance_state_size_of(Instance *instance, const void *state, size_t *size) {
+    if (!state || !size)
+        return instance_fail(instance, "SerializedFMUStateSize refused: %s", state ? "no place for the size"
+                                                                                   : "no state given");
+    *size = instance_state_size();
     return STATUS_OK;
 }
 
@@ -241,7 +317,7 @@ Status instance_state_get(Instance *instance, void **state) {
 
 Status instance_state_set(Instance *instance, const void *state) {
     if (!state) return instance_fail(instance, "SetFMUState refused: no state given");
-    return restore(instance, (const unsigned char *)state, instance_state_size());
+    return restore(instance, "SetFMUState", (const unsigned char *)state, instance_state_size());
 }
 
 void instance_state_free(void **state) {
@@ -266,7 +342,7 @@ Status instance_state_deserialize(Instance *instance, const unsigned char *bytes
         return instance_fail(instance, "DeserializeFMUState refused: %s", bytes ? "no place for the state"
                                                                                 : "no bytes given");
     memcpy(&kept, &instance->s, sizeof kept); /* check by restoring, then put the instance back as it was */
-    status = restore(instance, bytes, size);
+    status = restore(instance, "DeserializeFMUState", bytes, size);
     if (status != STATUS_OK) return status;
     memcpy(&instance->s, &kept, sizeof kept);
     if (!*state) *state = malloc(instance_state_size());

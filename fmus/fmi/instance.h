@@ -38,14 +38,15 @@ extern const double REAL_START[NUMBER_OF_REALS];
 extern const int INTEGER_START[NUMBER_OF_INTEGERS];
 extern const int BOOLEAN_START[NUMBER_OF_BOOLEANS];
 
-/* Everything an FMU state holds: restoring it is a copy. */
+/* Everything an FMU state holds: restoring it is a copy (of a copy whose every field was checked). */
 typedef struct {
     double time;
-    Phase phase;
+    int phase; /* a Phase, kept as an int: a restored state's value is checked before it is used */
     double real[NUMBER_OF_REALS];
     int integer[NUMBER_OF_INTEGERS];
     int boolean[NUMBER_OF_BOOLEANS];
     ModelState model;
+    char failure[1024]; /* why the instance failed (PHASE_FAILED): a failed state says why wherever it is restored */
 } Snapshot;
 
 typedef struct Instance Instance;
@@ -60,7 +61,6 @@ struct Instance {
     void *environment;               /* the host's environment pointer */
     const void *host_callbacks;      /* FMI 2.0: the host's callback functions */
     void (*host_logger)(void);       /* FMI 3.0: the host's logMessage callback */
-    char failure[1024];   /* why the instance failed (PHASE_FAILED) */
 };
 
 /* the model's variables, by the generated offsets of config.h */
@@ -76,6 +76,8 @@ void instance_log(Instance *instance, Status status, const char *format, ...);
 /* Log an error and return STATUS_ERROR; the instance is failed until it is reset or restored (the first reason
    is kept: a later refusal does not hide why it failed). */
 Status instance_fail(Instance *instance, const char *format, ...);
+/* Whether count values are all finite (for the checks of a restored state). */
+int instance_finite(int count, const double *values);
 /* The phases (a mask of IN(PHASE_...)) a call is allowed in: refuses it, failing the instance, otherwise. */
 Status instance_require(Instance *instance, const char *call, unsigned phases, const char *when);
 #define IN(phase) (1u << (phase))
@@ -98,9 +100,12 @@ Status instance_get(Instance *instance, int variable, int element, double *value
 Status instance_check_set(Instance *instance, int variable, int element, double value);
 void instance_apply_set(Instance *instance, int variable, int element, double value);
 
-/* FMU states: a header (this build's token) and a copy of the snapshot, so restoring is exact; the same bytes are
-   the serialized form. A state of another FMU or another build is refused. */
+/* FMU states: a header (magic, size and this build's token: 72 bytes), a copy of the snapshot (so restoring is
+   exact) and a trailer, the FNV-1a checksum (64 bits) of all the bytes before it; the same bytes are the serialized
+   form. A state of another FMU or another build, a corrupted one, or one with a field this FMU could not have been
+   in, is refused by name. */
 size_t instance_state_size(void);
+Status instance_state_size_of(Instance *instance, const void *state, size_t *size);
 Status instance_state_get(Instance *instance, void **state); /* allocates *state when it is NULL */
 Status instance_state_set(Instance *instance, const void *state);
 void instance_state_free(void **state);
@@ -113,5 +118,8 @@ Status model_step(Instance *instance, double t, double h);     /* from t to t + 
 Status model_check(Instance *instance, int variable, int element, double value); /* refuse a parameter value */
 void model_after_set(Instance *instance, int variable, int element);
 Status model_before_get(Instance *instance);                  /* e.g. evaluate a direct feedthrough */
+/* An FMU state's model part (and the parameters it relies on) is one the model could have been in: 0, or nonzero
+   with what is wrong in `why`. The candidate is in the instance while it is checked. */
+int model_validate(const Instance *instance, char *why, size_t size);
 
 #endif
