@@ -223,6 +223,28 @@ def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_
         assert times[k] == scenario.tN
 
 
+@pytest.mark.parametrize("role, parameters, output", [("reference", {"Ar": 1e4, "replay": False}, "xr"),
+                                                       ("plant", {"A": 1e40}, "x")], ids=["reference", "plant"])
+def test_a_unit_whose_output_overflows_says_so_at_that_step_and_stops(every_variant, role, parameters, output):
+    # a diverging reference returned xr = nan, the plant x = inf, both with OK (the Python FMUs with numpy's
+    # overflow warning): now the step that makes an output not a number is an error naming the unit and the time
+    path = every_variant["example1"][role]
+    with Unit(path, "diverging") as unit:
+        unit.initialize(0.0, parameters=parameters)
+        with pytest.raises(CosimulationError) as info:
+            for k in range(400):
+                if role == "plant":
+                    unit.set("dW", 0.01)
+                unit.do_step(k * 0.01, 0.01)
+        assert info.value.status == ERROR
+        identifier = INTERFACES[role].model_identifier
+        assert unit.messages[-1].text == (f"{output} is not finite at t = {k * 0.01 + 0.01:g}: {identifier} diverges "
+                                          "beyond what a double holds (check its parameters and inputs)")
+        assert not np.all(np.isfinite(unit.get(output)))  # the values of the failed step, for debugging
+        with pytest.raises(CosimulationError):
+            unit.do_step(k * 0.01, 0.01)
+
+
 def test_calls_the_standard_forbids_are_errors_with_a_message(every_variant):
     # after an error FMI lets the host read values, restore a state saved before or reset, nothing else (the native
     # FMUs hold to it): each refused call here is followed by the restore of the state before it

@@ -216,9 +216,18 @@ class GuardedSlave(Fmi2Slave):
                 raise Rejected(f"fmi2DoStep refused: the step starts at t = {current_time!r}, but the FMU is at "
                                f"t = {self.time!r} (steps must follow each other)")
             self.step(float(current_time), float(step_size))
+            self._require_finite_outputs(float(current_time) + float(step_size))
             self.time = float(current_time) + float(step_size)
             return True
         return bool(self._guard("fmi2DoStep", advance, False))
+
+    def _require_finite_outputs(self, t: float) -> None:
+        """A unit whose state overflowed says so and stops (the native FMUs say the same)."""
+        for variable in self._table.values():
+            if variable.causality == "output" and variable.type == "Real" and not np.all(np.isfinite(
+                    self.values[variable.name])):
+                raise Rejected(f"{variable.name} is not finite at t = {t:g}: {self.modelName} diverges beyond what a "
+                               "double holds (check its parameters and inputs)")
 
     def _setter_loop(self, vrs, values, kind):
         for vr, value in zip(vrs, values):

@@ -104,6 +104,20 @@ Status instance_exit_initialization(Instance *instance) {
     return status;
 }
 
+/* The step's outputs are numbers: a unit whose state overflowed says so and stops (the Python FMUs' words). */
+static Status check_outputs(Instance *instance, double t) {
+    int v, k;
+    for (v = 0; v < NUMBER_OF_VARIABLES; v++) {
+        const VariableInfo *info = &VARIABLES[v];
+        if (info->causality != CAUSALITY_OUTPUT || info->type != TYPE_REAL) continue;
+        for (k = 0; k < info->count; k++)
+            if (!isfinite(instance->s.real[info->offset + k]))
+                return instance_fail(instance, "%s is not finite at t = %g: %s diverges beyond what a double holds "
+                                     "(check its parameters and inputs)", info->name, t, MODEL_IDENTIFIER_TEXT);
+    }
+    return STATUS_OK;
+}
+
 Status instance_do_step(Instance *instance, double t, double h) {
     Status status;
     double now = instance->s.time;
@@ -123,6 +137,7 @@ Status instance_do_step(Instance *instance, double t, double h) {
                              "t = %.17g (t + h == t)", h, t);
     status = model_step(instance, t, h);
     if (status >= STATUS_ERROR) return status;
+    if (check_outputs(instance, t + h) != STATUS_OK) return STATUS_ERROR;
     instance->s.time = t + h;
     return status;
 }
