@@ -20,6 +20,7 @@ from fmu_hinf.core.options import CHOICES
 from fmu_hinf.fmu import native
 from fmu_hinf.fmu.interface import INTERFACES, dimensions
 
+pytestmark = pytest.mark.slow
 ROLES = tuple(INTERFACES)
 SANITIZERS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", "-fno-omit-frame-pointer", "-g")
 HOST = Path(__file__).parent / "native" / "fuzz_host.c"
@@ -73,36 +74,30 @@ def sanitized(tmp_path_factory):
     return host, built
 
 
-def _run_host(host, *arguments, timeout=300):
+def _run_host(sanitized, role: str, fmi: int, *arguments) -> str:
+    """Run the host on one unit; fail on any report of the sanitizers or disagreement with the oracle."""
+    host, built = sanitized
+    spec, library = built[role, fmi]
     environment = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=1",
                        UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
-    result = subprocess.run([str(host), *map(str, arguments)], capture_output=True, text=True, timeout=timeout,
-                            env=environment)
+    result = subprocess.run([str(host), str(spec), str(library), *map(str, arguments)], capture_output=True,
+                            text=True, timeout=300, env=environment)
     findings = [line for line in (result.stdout + result.stderr).splitlines()
                 if line.startswith("DISAGREE") or "Sanitizer" in line or "runtime error" in line]
-    return result, findings
+    assert result.returncode == 0 and not findings, "\n".join(findings[:30] or result.stderr.splitlines()[-30:])
+    return result.stdout
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
 @pytest.mark.parametrize("role", ROLES)
 def test_random_call_sequences_agree_with_the_state_table_under_the_sanitizers(sanitized, role, fmi):
-    host, built = sanitized
-    spec, library = built[role, fmi]
-    result, findings = _run_host(host, spec, library, 22, SEQUENCES)
-    assert result.returncode == 0 and not findings, "\n".join(findings[:30] or result.stderr.splitlines()[-30:])
+    output = _run_host(sanitized, role, fmi, 22, SEQUENCES)
     # and they went where a run goes: steps from tN on (the design, the switch at T1), errors and recoveries
-    reached = re.search(r"(\d+) sequences, \d+ calls \((\d+) steps taken, (\d+) from tN on; (\d+) errors\)",
-                        result.stdout)
-    assert reached and int(reached[1]) == SEQUENCES and int(reached[3]) > 1000 and int(reached[4]) > 1000, result.stdout
+    reached = re.search(r"(\d+) sequences, \d+ calls \((\d+) steps taken, (\d+) from tN on; (\d+) errors\)", output)
+    assert reached and int(reached[1]) == SEQUENCES and int(reached[3]) > 1000 and int(reached[4]) > 1000, output
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
 @pytest.mark.parametrize("role", ROLES)
 def test_every_field_of_a_state_corrupted_is_refused_or_safe(sanitized, role, fmi):
-    host, built = sanitized
-    spec, library = built[role, fmi]
-    result, findings = _run_host(host, spec, library, "sweep")
-    assert result.returncode == 0 and not findings, "\n".join(findings[:30] or result.stderr.splitlines()[-30:])
-    assert "corrupted states" in result.stdout
+    assert "corrupted states" in _run_host(sanitized, role, fmi, "sweep")
