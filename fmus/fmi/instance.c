@@ -150,9 +150,10 @@ Status instance_terminate(Instance *instance) {
 }
 
 Status instance_reset(Instance *instance) {
-    Instance kept = *instance;
-    instance_init(instance, kept.fmi, kept.name, kept.logging_on, kept.log, kept.environment, kept.host_callbacks,
-                  kept.host_logger);
+    char name[sizeof instance->name];
+    memcpy(name, instance->name, sizeof name);
+    instance_init(instance, instance->fmi, name, instance->logging_on, instance->log, instance->environment,
+                  instance->host_callbacks, instance->host_logger);
     return STATUS_OK;
 }
 
@@ -287,12 +288,14 @@ static int invalid_field(const Instance *instance, char *why, size_t size) {
     return model_validate(instance, why, size);
 }
 
-/* Check a state and copy it into the instance; on any failure the instance keeps its snapshot and fails. */
-static Status restore(Instance *instance, const char *call, const unsigned char *bytes, size_t size) {
+/* Check a state (in a candidate instance on the heap: a snapshot can be large, and FMUs run on small stacks) and,
+   if `take`, copy it into the instance; on any failure the instance keeps its snapshot and fails. */
+static Status restore(Instance *instance, const char *call, const unsigned char *bytes, size_t size, int take) {
     StateHeader header;
     uint64_t sum;
     char why[512];
-    Snapshot kept;
+    Instance *candidate;
+    int invalid;
     if (size != instance_state_size())
         return instance_fail(instance, "%s refused: the FMU state has %lu bytes; this FMU's states have %lu", call,
                              (unsigned long)size, (unsigned long)instance_state_size());
@@ -305,12 +308,14 @@ static Status restore(Instance *instance, const char *call, const unsigned char 
     if (sum != checksum(bytes, CHECKSUM_AT))
         return instance_fail(instance, "%s refused: the FMU state is corrupted (its checksum does not match its "
                              "bytes)", call);
-    memcpy(&kept, &instance->s, sizeof kept);
-    memcpy(&instance->s, bytes + sizeof header, sizeof(Snapshot));
-    if (invalid_field(instance, why, sizeof why)) {
-        memcpy(&instance->s, &kept, sizeof kept);
-        return instance_fail(instance, "%s refused: the FMU state is corrupted: %s", call, why);
-    }
+    if (!(candidate = (Instance *)malloc(sizeof *candidate)))
+        return instance_fail(instance, "%s failed: out of memory", call);
+    memcpy(candidate, instance, sizeof *candidate);
+    memcpy(&candidate->s, bytes + sizeof header, sizeof(Snapshot));
+    invalid = invalid_field(candidate, why, sizeof why);
+    if (!invalid && take) memcpy(&instance->s, &candidate->s, sizeof(Snapshot));
+    free(candidate);
+    if (invalid) return instance_fail(instance, "%s refused: the FMU state is corrupted: %s", call, why);
     return STATUS_OK;
 }
 
@@ -332,7 +337,7 @@ Status instance_state_get(Instance *instance, void **state) {
 
 Status instance_state_set(Instance *instance, const void *state) {
     if (!state) return instance_fail(instance, "SetFMUState refused: no state given");
-    return restore(instance, "SetFMUState", (const unsigned char *)state, instance_state_size());
+    return restore(instance, "SetFMUState", (const unsigned char *)state, instance_state_size(), 1);
 }
 
 void instance_state_free(void **state) {
@@ -351,15 +356,10 @@ Status instance_state_serialize(Instance *instance, const void *state, unsigned 
 }
 
 Status instance_state_deserialize(Instance *instance, const unsigned char *bytes, size_t size, void **state) {
-    Snapshot kept;
-    Status status;
     if (!bytes || !state)
         return instance_fail(instance, "DeserializeFMUState refused: %s", bytes ? "no place for the state"
                                                                                 : "no bytes given");
-    memcpy(&kept, &instance->s, sizeof kept); /* check by restoring, then put the instance back as it was */
-    status = restore(instance, "DeserializeFMUState", bytes, size);
-    if (status != STATUS_OK) return status;
-    memcpy(&instance->s, &kept, sizeof kept);
+    if (restore(instance, "DeserializeFMUState", bytes, size, 0) != STATUS_OK) return STATUS_ERROR;
     if (!*state) *state = malloc(instance_state_size());
     if (!*state) return instance_fail(instance, "DeserializeFMUState failed: out of memory");
     memcpy(*state, bytes, instance_state_size());
