@@ -1,6 +1,10 @@
 /* One instance of a native fmu-hinf FMU: the variables of its interface table, the model's own state, the
  * lifecycle, and the checks FMI asks for. fmi2.c and fmi3.c map the two APIs onto these functions; the
- * model (model.c, one per FMU) implements the model_* callbacks and nothing else. */
+ * model (model.c, one per FMU) implements the model_* callbacks and nothing else.
+ *
+ * Any call that returns an error leaves the instance failed (FMI 2.0's error state, FMI 3.0's Terminated after
+ * fmi3Error): from then on it gives its values (for debugging) and its FMU state, can be restored to an FMU state
+ * saved before, reset or freed, and refuses everything else, saying why it failed. */
 #ifndef FMU_HINF_INSTANCE_H
 #define FMU_HINF_INSTANCE_H
 
@@ -14,7 +18,8 @@ typedef enum { STATUS_OK, STATUS_WARNING, STATUS_DISCARD, STATUS_ERROR, STATUS_F
 typedef enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN } VariableType;
 typedef enum { CAUSALITY_PARAMETER, CAUSALITY_INPUT, CAUSALITY_OUTPUT } Causality;
 typedef enum { VARIABILITY_FIXED, VARIABILITY_TUNABLE, VARIABILITY_DISCRETE, VARIABILITY_CONTINUOUS } Variability;
-typedef enum { PHASE_INSTANTIATED, PHASE_INITIALIZATION, PHASE_STEPPING, PHASE_TERMINATED, PHASE_FAILED } Phase;
+typedef enum { PHASE_INSTANTIATED, PHASE_INITIALIZATION, PHASE_STEPPING, PHASE_TERMINATED, PHASE_FAILED,
+               PHASE_COUNT } Phase;
 
 typedef struct {
     const char *name;
@@ -33,14 +38,15 @@ extern const double REAL_START[NUMBER_OF_REALS];
 extern const int INTEGER_START[NUMBER_OF_INTEGERS];
 extern const int BOOLEAN_START[NUMBER_OF_BOOLEANS];
 
-/* Everything an FMU state holds: restoring it is a copy. */
+/* Everything an FMU state holds: restoring it is a copy (of a copy whose every field was checked). */
 typedef struct {
     double time;
-    Phase phase;
+    int phase; /* a Phase, kept as an int: a restored state's value is checked before it is used */
     double real[NUMBER_OF_REALS];
     int integer[NUMBER_OF_INTEGERS];
     int boolean[NUMBER_OF_BOOLEANS];
     ModelState model;
+    char failure[1024]; /* why the instance failed (PHASE_FAILED): a failed state says why wherever it is restored */
 } Snapshot;
 
 typedef struct Instance Instance;
@@ -49,12 +55,12 @@ typedef void (*LogFunction)(Instance *instance, Status status, const char *categ
 struct Instance {
     Snapshot s;
     char name[256];
+    int fmi;                         /* 2 or 3: where the two state tables differ */
     int logging_on;
     LogFunction log;                 /* the FMI version's logger */
     void *environment;               /* the host's environment pointer */
     const void *host_callbacks;      /* FMI 2.0: the host's callback functions */
     void (*host_logger)(void);       /* FMI 3.0: the host's logMessage callback */
-    char failure[1024];   /* why the instance failed (PHASE_FAILED) */
 };
 
 /* the model's variables, by the generated offsets of config.h */
@@ -63,26 +69,43 @@ struct Instance {
 #define BOOLEAN(name) (instance->s.boolean[B_##name])
 #define MODEL (&instance->s.model)
 
-void instance_init(Instance *instance, const char *name, int logging_on, LogFunction log, void *environment,
+void instance_init(Instance *instance, int fmi, const char *name, int logging_on, LogFunction log, void *environment,
                    const void *host_callbacks, void (*host_logger)(void));
 /* Log a message (printf-style). Errors, warnings and discards always reach the host; OK only with logging on. */
 void instance_log(Instance *instance, Status status, const char *format, ...);
-/* Log an error and return STATUS_ERROR; the instance then refuses to step until it is reset. */
+/* Log an error and return STATUS_ERROR; the instance is failed until it is reset or restored (the first reason
+   is kept: a later refusal does not hide why it failed). */
 Status instance_fail(Instance *instance, const char *format, ...);
+/* Whether count values are all finite (for the checks of a restored state). */
+int instance_finite(int count, const double *values);
+/* The phases (a mask of IN(PHASE_...)) a call is allowed in: refuses it, failing the instance, otherwise. */
+Status instance_require(Instance *instance, const char *call, unsigned phases, const char *when);
+#define IN(phase) (1u << (phase))
+#define ANY_PHASE ((1u << PHASE_COUNT) - 1u)
 
-Status instance_setup(Instance *instance, double start_time);
+Status instance_setup(Instance *instance, const char *call, double start_time);
 Status instance_enter_initialization(Instance *instance);
 Status instance_exit_initialization(Instance *instance);
 Status instance_do_step(Instance *instance, double t, double h);
 Status instance_terminate(Instance *instance);
 Status instance_reset(Instance *instance);
 
-Status instance_get(Instance *instance, int variable, int element, VariableType type, double *value);
-Status instance_set(Instance *instance, int variable, int element, VariableType type, double value);
+/* Getting and setting: a call is first allowed (instance_access), then each variable's type is checked. A set is
+   all or none: every element is checked (instance_check_set: OK, STATUS_DISCARD for a value refused but kept, or a
+   failure), and only when all of them pass are they applied (instance_apply_set). */
+typedef enum { ACCESS_GET, ACCESS_SET } Access;
+Status instance_access(Instance *instance, const char *call, Access access);
+Status instance_check_variable(Instance *instance, const char *call, int variable, VariableType type);
+Status instance_get(Instance *instance, int variable, int element, double *value);
+Status instance_check_set(Instance *instance, int variable, int element, double value);
+void instance_apply_set(Instance *instance, int variable, int element, double value);
 
-/* FMU states: a header (this build's token) and a copy of the snapshot, so restoring is exact; the same bytes are
-   the serialized form. A state of another FMU or another build is refused. */
+/* FMU states: a header (magic, size and this build's token: 72 bytes), a copy of the snapshot (so restoring is
+   exact) and a trailer, the FNV-1a checksum (64 bits) of all the bytes before it; the same bytes are the serialized
+   form. A state of another FMU or another build, a corrupted one, or one with a field this FMU could not have been
+   in, is refused by name. */
 size_t instance_state_size(void);
+Status instance_state_size_of(Instance *instance, const void *state, size_t *size);
 Status instance_state_get(Instance *instance, void **state); /* allocates *state when it is NULL */
 Status instance_state_set(Instance *instance, const void *state);
 void instance_state_free(void **state);
@@ -95,5 +118,8 @@ Status model_step(Instance *instance, double t, double h);     /* from t to t + 
 Status model_check(Instance *instance, int variable, int element, double value); /* refuse a parameter value */
 void model_after_set(Instance *instance, int variable, int element);
 Status model_before_get(Instance *instance);                  /* e.g. evaluate a direct feedthrough */
+/* An FMU state's model part (and the parameters it relies on) is one the model could have been in: 0, or nonzero
+   with what is wrong in `why`. The candidate is in the instance while it is checked. */
+int model_validate(const Instance *instance, char *why, size_t size);
 
 #endif
