@@ -215,12 +215,15 @@ def test_every_bound_of_the_interface_table_refuses_with_its_message_in_every_va
     bound = variable.bound
     limit = scenarios["example1"].tN if bound.limit == "t_obs" else bound.limit
     outside = limit - (0.5 if bound.strict else 1.0)
-    with Unit(every_variant["example1"][role], "bound") as unit:
+    typed = (lambda value: value) if variable.type == "Real" else int  # noqa: E731
+    with Unit(every_variant["example1"][role], "inside") as unit:
+        unit.enter_initialization(0.0)
+        unit.set(variable.name, typed(limit + 1))  # taken
+    with Unit(every_variant["example1"][role], "outside") as unit:
         unit.enter_initialization(0.0)
         with pytest.raises(CosimulationError):
-            unit.set(variable.name, outside if variable.type == "Real" else int(outside))
+            unit.set(variable.name, typed(outside))
         assert unit.messages[-1].text == bound.refusal(variable.name, outside, limit)
-        unit.set(variable.name, limit + 1 if variable.type == "Real" else int(limit + 1))  # inside: taken
 
 
 def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_variant, scenarios):

@@ -162,8 +162,8 @@ def bounds_source(slots: list[Slot]) -> str:
         text = f"{name} = %g rejected: " + head.replace("%", "%%") + ("%g" + tail.replace("%", "%%") if marked else "")
         lines += [f"    case V_{name}:", f"        limit = {limit};",
                   f"        if (!(value {'>' if bound.strict else '>='} limit)) {{",
-                  f"            instance_log(instance, STATUS_ERROR, {_c_string(text)}, value{', limit' if marked else ''});",
-                  "            return STATUS_ERROR;", "        }", "        break;"]
+                  f"            return instance_fail(instance, {_c_string(text)}, value{', limit' if marked else ''});",
+                  "        }", "        break;"]
     lines += ["    default:", "        break;", "    }", "    return STATUS_OK;", "}"]
     return "\n".join(lines) + "\n"
 

@@ -47,11 +47,8 @@ Status model_step(Instance *instance, double t, double h) {
 }
 
 Status model_check(Instance *instance, int variable, int element, double value) {
-    (void)element;
-    if ((variable == V_seed || variable == V_path) && value < 0)
-        return instance_fail(instance, "%s = %g rejected: must be >= 0", VARIABLES[variable].name, value);
-    if (variable == V_h && !(value > 0))
-        return instance_fail(instance, "h = %g rejected: the communication step must be > 0", value);
+    /* the parameters' bounds are the interface table's (variables_check); nothing beyond them here */
+    (void)instance, (void)variable, (void)element, (void)value;
     return STATUS_OK;
 }
 

@@ -145,14 +145,8 @@ Status model_step(Instance *instance, double t, double h) {
 }
 
 Status model_check(Instance *instance, int variable, int element, double value) {
-    (void)element;
-    if (variable == V_rho && !(value > 0))
-        return instance_fail(instance, "rho = %g rejected: must be > 0", value);
-    if (variable == V_T1 && !(value > REAL(t_obs)[SAMPLES - 1]))
-        return instance_fail(instance, "T1 = %g rejected: the switch to stage 3 must come after tN = %g, "
-                            "the last observation time", value, REAL(t_obs)[SAMPLES - 1]);
-    if ((variable == V_discount || variable == V_margin) && !(value >= 0))
-        return instance_fail(instance, "%s = %g rejected: must be >= 0", VARIABLES[variable].name, value);
+    /* the parameters' bounds are the interface table's (variables_check); nothing beyond them here */
+    (void)instance, (void)variable, (void)element, (void)value;
     return STATUS_OK;
 }
 

@@ -195,6 +195,7 @@ Status instance_get(Instance *instance, int variable, int element, double *value
 
 Status instance_check_set(Instance *instance, int variable, int element, double value) {
     const VariableInfo *info = &VARIABLES[variable];
+    Status status;
     if (info->causality == CAUSALITY_OUTPUT)
         return instance_fail(instance, "Set refused: %s is an output of %s; only its inputs and parameters can be "
                              "set", info->name, MODEL_IDENTIFIER_TEXT);
@@ -209,6 +210,7 @@ Status instance_check_set(Instance *instance, int variable, int element, double 
     }
     if (info->options && (value < 1 || value > info->options))
         return instance_fail(instance, "%s = %g rejected: choose one of %s", info->name, value, info->legend);
+    if ((status = variables_check(instance, variable, value)) != STATUS_OK) return status;
     return model_check(instance, variable, element, value);
 }
 

@@ -112,6 +112,10 @@ void instance_state_free(void **state);
 Status instance_state_serialize(Instance *instance, const void *state, unsigned char *bytes, size_t size);
 Status instance_state_deserialize(Instance *instance, const unsigned char *bytes, size_t size, void **state);
 
+/* generated from the interface table's bounds (variables.c): refuses, with the table's message, a value outside a
+   parameter's bound */
+Status variables_check(Instance *instance, int variable, double value);
+
 /* implemented by each model */
 Status model_start(Instance *instance);                       /* leaving initialization: outputs at the start */
 Status model_step(Instance *instance, double t, double h);     /* from t to t + h */
