@@ -62,7 +62,8 @@ class Numerics:
         for name in SOURCES + HEADERS:
             shutil.copyfile(native.numerics_folder() / name, folder / name)
         (folder / "ziggurat.h").write_text(native.ziggurat_header(), encoding="utf-8")
-        (folder / "options.h").write_text(native.options_header(), encoding="utf-8")
+        for name, text in native.generated_headers().items():
+            (folder / name).write_text(text, encoding="utf-8")
         shutil.copyfile(HARNESS, folder / HARNESS.name)
         library = folder / "libfmuhinf_numerics.so"
         flags = tuple(flag for flag in native.COMPILER_FLAGS if flag != "-fvisibility=hidden")

@@ -107,9 +107,3 @@ class EstimationWarning(UserWarning):
 class SamplingWarning(UserWarning):
     """The controller took a sample of xr later than its observation time (the master's grid misses it)."""
 
-
-def late_sample_message(index: int, due: float, taken: float) -> str:
-    """What a controller says, once, when it first takes a sample late (every variant says the same)."""
-    return (f"sample of xr taken late: sample {index} is due at t = {due:.9g} and was taken at t = {taken:.9g}, "
-            f"{taken - due:.3g} s late, because the master's communication points miss the observation times; "
-            f"the estimate uses the times the samples were taken (said for the first late sample only)")

@@ -55,6 +55,8 @@ class NumericalSettings:
     fold_steps: int = _setting(30, "Newton steps allowed on the fold")
     fold_start_rtol: float = _setting(1e-3, "relative width of the bracket that starts Newton's method on the fold")
     fold_bisection_rtol: float = _setting(1e-9, "relative width of the bracket where the fold is bisected")
+    settle_rounds: int = _setting(4, "designs tried to find the smallest rho both stages meet after an infeasible one")
+    settle_step: float = _setting(1e-6, "relative step up between two such designs")
     # -- Theorem 3 optimisers --------------------------------------------------------------------
     slack: float = _setting(1e-3, "the min-norm design aims at rho / (1 + slack): the certificate keeps a margin")
     budget: int = _setting(200, "iterations allowed to the Theorem 3 optimisers")
@@ -63,6 +65,8 @@ class NumericalSettings:
     memory: int = _setting(10, "L-BFGS pairs kept")
     armijo: float = _setting(1e-4, "L-BFGS sufficient-decrease constant")
     line_search_halvings: int = _setting(40, "L-BFGS: halvings of the step allowed in one line search")
+    curvature_rtol: float = _setting(1e-14, "L-BFGS keeps a pair only with this much curvature (relative)")
+    norm_decrease_rtol: float = _setting(1e-12, "min-norm walk: a gain counts as smaller only by this much (relative)")
     ray_steps: int = _setting(60, "min-norm walk: steps on a ray")
     ray_rtol: float = _setting(1e-10, "min-norm walk: relative tolerance on a ray")
     min_turn: float = _setting(1e-6, "min-norm walk: smallest turn towards -grad rho*")

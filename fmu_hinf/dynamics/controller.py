@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.adaptation import AdaptationOptions
-from ..core.errors import InputError, SamplingWarning, late_sample_message
+from ..core.errors import InputError, SamplingWarning
+from ..core.messages import LATE_SAMPLE
 from ..core.grid import same_time, time_tolerance
 from ..core.options import DesignOptions
 from ..core.scenario import Scenario
@@ -229,7 +230,7 @@ class HybridController:
             # and recording it as such keeps the estimate (and the flat stage-3 design) identical
             on_time = same_time(t, due)
             if not on_time and np.array_equal(memory.sample_times, self.observation_times[:recorded]):
-                warnings.warn(late_sample_message(recorded, float(due), float(t)), SamplingWarning, stacklevel=3)
+                warnings.warn(LATE_SAMPLE % (recorded, due, t, t - due), SamplingWarning, stacklevel=3)
             memory.sample_times.append(float(due) if on_time else float(t))
             memory.samples.append(_one_reference(xr))
 

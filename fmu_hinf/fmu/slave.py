@@ -32,6 +32,7 @@ from pythonfmu.enums import Fmi2Status
 
 from ..core.errors import FmuHinfError
 from ..core.grid import same_time
+from ..core.messages import NOT_FINITE_OUTPUT
 from ..core.options import CHOICES
 from ..core.validation import LARGEST
 from .interface import CONFIG_FILE, Interface, Variable, base_name, element_names, unit_definitions
@@ -232,8 +233,7 @@ class GuardedSlave(Fmi2Slave):
         for variable in self._table.values():
             if variable.causality == "output" and variable.type == "Real" and not np.all(np.isfinite(
                     self.values[variable.name])):
-                raise Rejected(f"{variable.name} is not finite at t = {t:g}: {self.modelName} diverges beyond what a "
-                               "double holds (check its parameters and inputs)")
+                raise Rejected(NOT_FINITE_OUTPUT % (variable.name, t, self.modelName))
 
     def _setter_loop(self, vrs, values, kind):
         for vr, value in zip(vrs, values):

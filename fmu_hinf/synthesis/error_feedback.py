@@ -44,6 +44,7 @@ import numpy as np
 
 from ..core.errors import InfeasibleRho, InputError
 from ..core.options import DEFAULT_MARGIN, METHOD, THEOREM3
+from ..core.messages import INFEASIBLE_THEOREM3
 from ..core.settings import NUMERICS
 from ..core.systems import AugmentedSystem
 from .certificates import Certificate, certify_theorem3
@@ -237,7 +238,7 @@ def _riccati_min_norm(oracle: _FoldOracle, target: float, starts: list[np.ndarra
         while True:
             ray = here + turn * (downhill - here)
             reached = _ray_to_target(oracle, ray / np.linalg.norm(ray), target, 2 * norm)
-            if reached is not None and np.linalg.norm(reached) < norm * (1 - 1e-12):
+            if reached is not None and np.linalg.norm(reached) < norm * (1 - NUMERICS.norm_decrease_rtol):
                 K3 = reached
                 break
             turn /= 2
@@ -286,7 +287,7 @@ def _lbfgs(oracle: _FoldOracle, K: np.ndarray, budget: int) -> np.ndarray:
             break
         trial_gradient = trial_gradient.ravel()
         step, change = trial - K, trial_gradient - gradient
-        if step @ change > 1e-14 * np.linalg.norm(step) * np.linalg.norm(change):  # curvature information
+        if step @ change > NUMERICS.curvature_rtol * np.linalg.norm(step) * np.linalg.norm(change):  # curvature
             steps.append(step)
             changes.append(change)
             if len(steps) > MEMORY:
@@ -407,8 +408,7 @@ def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str =
 
     rho_K3 = oracle.value(K3)
     if rho_K3 > rho:
-        raise InfeasibleRho(f"ρ = {rho:.6g} is infeasible for Theorem 3 ({objective}): the best error-feedback gain "
-                            f"found attains ρ = {rho_K3:.6g}", rho_K3)
+        raise InfeasibleRho(INFEASIBLE_THEOREM3 % (rho, objective, rho_K3), rho_K3)
     P3 = fixed_gain_lyapunov(system, K3, rho, effort=effort, method=method, margin=margin)
     certificate = certify_theorem3(system, P3, K3, rho)
     epsilon = margin * float(np.linalg.norm(system.theorem3(K3, effort=effort).Q, 2))

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import InfeasibleRho, InputError
+from ..core.messages import BOTH_STAGES, NO_LEVEL
+from ..core.settings import NUMERICS
 from ..core.estimation import Estimate, estimate
 from ..core.options import DesignOptions
 from ..core.scenario import Scenario
@@ -134,10 +136,6 @@ def design_from_samples(plant: Plant, B3, Q, R, rho: float, times, samples, opti
     return _designed(est, plant, B3, Q, R, rho, options, with_rho_min, {"estimation": time.perf_counter() - started})
 
 
-SETTLE_ROUNDS = 4
-"""How many levels :func:`_smallest_for_both` tries: Theorem 3's best gain starts from K2, which moves with ρ."""
-
-
 def _stages(system: AugmentedSystem, rho: float, options: DesignOptions, clock: dict):
     """Theorem 2, then Theorem 3 from its K2, at level ρ."""
     started = time.perf_counter()
@@ -163,16 +161,17 @@ def _smallest_for_both(system: AugmentedSystem, options: DesignOptions, first: I
     From the level the failing stage was found to meet, each round designs both stages; a stage that fails says
     what it meets, which becomes the next level. A level that passes is what the message gives.
     """
+    # Theorem 3's best gain starts from K2, which moves with ρ: a few rounds settle the level
     level = first.smallest
-    for _ in range(SETTLE_ROUNDS):
+    for _ in range(NUMERICS.settle_rounds):
         level = _rounded_up(level)
         try:
             _stages(system, level, options, {})
         except InfeasibleRho as again:
-            level = max(again.smallest, level * (1 + 1e-6))
+            level = max(again.smallest, level * (1 + NUMERICS.settle_step))
             continue
-        return InfeasibleRho(f"{first.reason}; the smallest ρ both stages meet is {level:.6g}", level)
-    return InfeasibleRho(f"{first.reason}; no ρ up to {level:.6g} was found that both stages meet", level)
+        return InfeasibleRho(first.reason + BOTH_STAGES % level, level)
+    return InfeasibleRho(first.reason + NO_LEVEL % level, level)
 
 
 def _designed(est: Estimate, plant: Plant, B3, Q, R, rho: float, options: DesignOptions, with_rho_min: bool,

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import InfeasibleRho, InputError
+from ..core.messages import INFEASIBLE_THEOREM2
 from ..core.settings import NUMERICS
 from ..core.validation import as_positive
 from ..core.options import DEFAULT_MARGIN, METHOD
@@ -110,8 +111,7 @@ def synthesize_theorem2(system: AugmentedSystem, rho: float, *, method: str = "r
 
     def infeasible(reason: str) -> InfeasibleRho:
         smallest = min_rho_theorem2(system, method=method, margin=margin, rho_start=max(rho, NUMERICS.min_rho_start))
-        return InfeasibleRho(f"ρ = {rho:.6g} is infeasible for Theorem 2 ({reason}); Theorem 2 meets every ρ above "
-                             f"{smallest:.6g}", smallest)
+        return InfeasibleRho(INFEASIBLE_THEOREM2 % (rho, reason, smallest), smallest)
 
     if method == "lmi":
         from .lmi import LmiFailure, theorem2_lmi

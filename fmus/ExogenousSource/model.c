@@ -39,11 +39,13 @@ Status model_start(Instance *instance) {
 }
 
 Status model_step(Instance *instance, double t, double h) {
-    if (fabs(h - MODEL->drawn_step) > time_tolerance(t + h))
-        instance_log(instance, STATUS_WARNING, "the master stepped h = %.17g from t = %.17g, but dW was drawn for the "
-                     "grid's step %.17g: its variance does not match the step", h, t, MODEL->drawn_step);
+    Status status = STATUS_OK;
+    if (fabs(h - MODEL->drawn_step) > time_tolerance(t + h)) {
+        instance_log(instance, STATUS_WARNING, MESSAGE_STEP_VARIANCE, h, t, MODEL->drawn_step);
+        status = STATUS_WARNING; /* the call that says it returns it */
+    }
     draw(instance, t + h);
-    return STATUS_OK;
+    return status;
 }
 
 Status model_check(Instance *instance, int variable, int element, double value) {

@@ -3,6 +3,7 @@
 import math
 
 from fmu_hinf.core.grid import communication_grid, locate, time_tolerance
+from fmu_hinf.core.messages import STEP_VARIANCE
 from fmu_hinf.core.signals import SIGNALS, SignalStream, parse_signal
 from fmu_hinf.core.streams import BROWNIAN, path_generator
 from fmu_hinf.fmu.interface import SOURCE
@@ -45,8 +46,7 @@ class ExogenousSource(GuardedSlave):
 
     def step(self, t, h):
         if abs(h - self.drawn_step) > time_tolerance(t + h):
-            self.report(f"the master stepped h = {h:.17g} from t = {t:.17g}, but dW was drawn for the grid's step "
-                        f"{self.drawn_step:.17g}: its variance does not match the step", Fmi2Status.warning)
+            self.report(STEP_VARIANCE % (h, t, self.drawn_step), Fmi2Status.warning)
         self._draw(t + h)
 
     def hidden_state(self):

@@ -35,6 +35,7 @@ static int any_nonzero(const double *values, int count) {
 static Status design(Instance *instance) {
     ModelState *m = MODEL;
     DesignProblem p = problem(instance);
+    Status warned = STATUS_OK;
     if (BOOLEAN(use_given_gains)) {
         memcpy(REAL(K2), REAL(K2_given), sizeof(double) * NU * 2 * N);
         memcpy(REAL(K3), REAL(K3_given), sizeof(double) * NU * N);
@@ -59,9 +60,11 @@ static Status design(Instance *instance) {
             r.P2 = P2, r.P3 = P3, r.rank_deficient = 0;
             failed = design_from_samples(&p, SAMPLES, m->sample_times, m->samples, &r, message, sizeof message);
             /* the warning comes first: it is often the reason the design then fails */
-            if (r.rank_deficient)
+            if (r.rank_deficient) {
                 instance_log(instance, STATUS_WARNING, "observation.Xr: Xr Xr' has rank < n = %d; the estimate is "
                              "the minimum-norm least-squares solution and is not unique", N);
+                warned = STATUS_WARNING;
+            }
             if (failed) return instance_fail(instance, "the design at tN failed: %s", message);
         }
         m->worst_case = 1;
@@ -70,24 +73,37 @@ static Status design(Instance *instance) {
         REAL(rho_K3)[0] = r.rho_K3;
     }
     m->designed = 1;
-    return STATUS_OK;
+    return warned;
 }
 
-static void observe(Instance *instance, double t, const double *xr) {
+/* every sample so far was taken at its observation time */
+static int sampled_on_time(Instance *instance) {
+    return !memcmp(MODEL->sample_times, REAL(t_obs), sizeof(double) * (size_t)MODEL->recorded);
+}
+
+/* records the sample due at t; a warning (said once) when the first sample is taken late */
+static Status observe(Instance *instance, double t, const double *xr) {
     ModelState *m = MODEL;
+    Status status = STATUS_OK;
     double due;
     if (m->recorded && same_time(t, m->sample_times[m->recorded - 1]) && !m->designed) {
         memcpy(m->samples + (m->recorded - 1) * N, xr, sizeof(double) * N); /* newer inputs at the same time */
-        return;
+        return STATUS_OK;
     }
-    if (m->recorded >= SAMPLES) return;
+    if (m->recorded >= SAMPLES) return STATUS_OK;
     due = REAL(t_obs)[m->recorded];
     if (t >= due - time_tolerance(due)) {
         /* a master that accumulates t += h arrives at 0.20000000000000004: that is the sample time */
-        m->sample_times[m->recorded] = same_time(t, due) ? due : t;
+        int on_time = same_time(t, due);
+        if (!on_time && sampled_on_time(instance)) {
+            instance_log(instance, STATUS_WARNING, MESSAGE_LATE_SAMPLE, m->recorded, due, t, t - due);
+            status = STATUS_WARNING;
+        }
+        m->sample_times[m->recorded] = on_time ? due : t;
         memcpy(m->samples + m->recorded * N, xr, sizeof(double) * N);
         m->recorded++;
     }
+    return status;
 }
 
 /* the answer at t to the inputs held */
@@ -96,13 +112,16 @@ static Status evaluate(Instance *instance, double t) {
     const double *x = REAL(x), *xr = REAL(xr), *gain;
     double z[2 * N];
     int stage, a, j;
-    Status status;
+    Status status, worst;
     memcpy(z, x, sizeof(double) * N);
     memcpy(z + N, xr, sizeof(double) * N);
     if (m->evaluated && m->evaluated_time == t && !memcmp(m->evaluated_inputs, z, sizeof z)) return STATUS_OK;
-    observe(instance, t, xr);
+    worst = observe(instance, t, xr);
     stage = stage_at(t, REAL(t_obs)[SAMPLES - 1], REAL(T1)[0]);
-    if (stage > 1 && !m->designed && (status = design(instance)) >= STATUS_ERROR) return status;
+    if (stage > 1 && !m->designed) {
+        if ((status = design(instance)) >= STATUS_ERROR) return status;
+        if (status > worst) worst = status;
+    }
     for (a = 0; a < NU; a++) { /* u = 0, K2 [x; xr] or K3 (x - xr) */
         double sum = 0.0;
         if (stage == 2)
@@ -123,7 +142,7 @@ static Status evaluate(Instance *instance, double t) {
     m->evaluated = 1;
     m->evaluated_time = t;
     memcpy(m->evaluated_inputs, z, sizeof z);
-    return STATUS_OK;
+    return worst;
 }
 
 static int inputs_complete(Instance *instance) {

@@ -9,7 +9,6 @@
 #include <string.h>
 
 #define STATE_MAGIC 0x464d5548u /* "FMUH": a serialized state of this FMU begins with it */
-#define TIME_TOLERANCE 1e-9
 
 static const char *PHASE_NAMES[PHASE_COUNT] = {"instantiated", "in initialization mode", "stepping", "terminated",
                                                "failed"};
@@ -112,8 +111,7 @@ static Status check_outputs(Instance *instance, double t) {
         if (info->causality != CAUSALITY_OUTPUT || info->type != TYPE_REAL) continue;
         for (k = 0; k < info->count; k++)
             if (!isfinite(instance->s.real[info->offset + k]))
-                return instance_fail(instance, "%s is not finite at t = %g: %s diverges beyond what a double holds "
-                                     "(check its parameters and inputs)", info->name, t, MODEL_IDENTIFIER_TEXT);
+                return instance_fail(instance, MESSAGE_NOT_FINITE_OUTPUT, info->name, t, MODEL_IDENTIFIER_TEXT);
     }
     return STATUS_OK;
 }

@@ -12,6 +12,8 @@
 
 #include "config.h"  /* generated from the FMU's interface table: dimensions, variables, offsets */
 #include "options.h" /* generated from the option tables: SCHEME_MILSTEIN, METHOD_RICCATI, ... */
+#include "settings.h" /* generated from fmu_hinf.core.settings: TIME_TOLERANCE, LARGEST_VALUE, ... */
+#include "messages.h" /* generated from fmu_hinf.core.messages: what both variants say, MESSAGE_LATE_SAMPLE, ... */
 #include "model.h"  /* the model's own state (ModelState), a flat struct */
 
 typedef enum { STATUS_OK, STATUS_WARNING, STATUS_DISCARD, STATUS_ERROR, STATUS_FATAL } Status;

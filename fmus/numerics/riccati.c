@@ -10,7 +10,6 @@
 #include "linalg.h"
 
 #define AT(M, cols, i, j) ((M)[(size_t)(i) * (size_t)(cols) + (size_t)(j)])
-#define MAX_SWEEPS 40
 
 static double *matrix(size_t rows, size_t cols) { return (double *)calloc((rows * cols) > 0 ? rows * cols : 1, sizeof(double)); }
 

@@ -9,18 +9,10 @@
 #define RIC_FAILED 1    /* no stabilising solution at this rho (normally: rho is infeasible) */
 #define RIC_NO_MEMORY 2
 
-/* Largest size solved by one dense Kronecker solve; larger sizes iterate on Lyapunov solves. */
-#define KRONECKER_LIMIT 12
-/* Largest size for which the boundary covariance uses the dense Kronecker solve. */
-#define COVARIANCE_KRONECKER_LIMIT 32
-/* Newton steps allowed to a warm-started trial inside the rho bisection. */
-#define BISECTION_STEPS 12
-/* Largest size for which the fold is found by Newton's method (its Jacobian has m(m+1) + 1 rows); larger sizes
-   bisect to FOLD_BISECTION_RTOL, as does a Newton's method that does not end on the stabilising fold. */
-#define FOLD_LIMIT 24
-#define FOLD_STEPS 30
-#define FOLD_START_RTOL 1e-3
-#define FOLD_BISECTION_RTOL 1e-9
+/* The limits and tolerances (KRONECKER_LIMIT, FOLD_LIMIT, BISECTION_STEPS, ...) are fmu_hinf.core.settings', in the
+   generated settings.h. The fold is found by Newton's method up to FOLD_LIMIT (its Jacobian has m(m+1) + 1 rows);
+   larger sizes bisect to FOLD_BISECTION_RTOL, as does a Newton's method that does not end on the stabilising fold. */
+#include "settings.h"
 
 /* One inequality H(P) <= 0 for dz = (A z + B u + B1 v) dt + (A1 z + B2 v) dW with cost z'Qz + u'Ru - rho^2 |v|^2:
  *   H(P) = A'P + PA + A1'PA1 + Q - P B R^-1 B' P + S M^-1 S',  S = P B1 + A1' P B2,  M = rho^2 I - B2' P B2.

@@ -9,22 +9,11 @@
 #include <string.h>
 
 #include "linalg.h"
+#include "messages.h" /* generated from fmu_hinf.core.messages: what the Python design says */
 #include "riccati.h"
+#include "settings.h" /* generated from fmu_hinf.core.settings */
 
 #define AT(M, cols, i, j) ((M)[(size_t)(i) * (size_t)(cols) + (size_t)(j)])
-#define TIME_TOLERANCE 1e-9
-#define CERTIFICATE_RTOL 1e-9
-#define SLACK 1e-3      /* the min-norm design aims at rho / (1 + SLACK), so the certificate keeps a margin */
-#define BUDGET 200      /* iterations of the Theorem 3 optimisers */
-/* L-BFGS: gradient and relative-decrease tolerances, pairs kept, sufficient-decrease constant */
-#define GTOL 1e-9
-#define FTOL 1e-12
-#define MEMORY 10
-#define ARMIJO 1e-4
-/* min-norm walk: steps and relative tolerance on a ray, smallest turn towards -grad rho* */
-#define RAY_STEPS 60
-#define RAY_RTOL 1e-10
-#define MIN_TURN 1e-6
 
 static double *matrix(size_t rows, size_t cols) { return (double *)calloc((rows * cols) > 0 ? rows * cols : 1, sizeof(double)); }
 
@@ -221,7 +210,7 @@ static int estimate(const DesignProblem *p, int samples, const double *times, co
             for (j = 0; j < n; j++) AT(Ar, n, i, j) = AT(X, n, j, i);
         if (la_eigenvalues(n, Ar, wr, wi) != LA_OK) goto numerical;
         for (i = 0; i < n; i++)
-            if (wr[i] <= 0.0 && fabs(wi[i]) <= 1e-10 * fmax(1.0, hypot(wr[i], wi[i]))) {
+            if (wr[i] <= 0.0 && fabs(wi[i]) <= NEGATIVE_AXIS_RTOL * fmax(1.0, hypot(wr[i], wi[i]))) {
                 fail(message, size, "observation.Xr: the estimated transition matrix Φ̂ has eigenvalue(s) %.6g on "
                      "the closed negative real axis, so it has no real principal logarithm; use the difference "
                      "estimator or sample faster", wr[i]);
@@ -272,13 +261,14 @@ static int check_reference_hurwitz(const DesignProblem *p, const double *Ar, cha
 
 /* -- Theorem 2 ------------------------------------------------------------------------------------ */
 
-static int design_theorem2(const DesignProblem *p, const Augmented *s, DesignResult *r, char *message, size_t size) {
+/* smallest: where rho is infeasible, the smallest rho Theorem 2 meets (else it is left alone) */
+static int design_theorem2(const DesignProblem *p, const Augmented *s, DesignResult *r, double *smallest,
+                           char *message, size_t size) {
     Inequality h = theorem2(s);
     RiccatiResult solution;
     Certificate certificate;
     int m = s->m;
-    if (ric_solve(&h, p->rho, NULL, p->margin, 1e-11, 60, r->P2, &solution) != RIC_OK) {
-        double smallest;
+    if (ric_solve(&h, p->rho, NULL, p->margin, NEWTON_RTOL, NEWTON_STEPS, r->P2, &solution) != RIC_OK) {
         char reason[sizeof solution.reason];
         memcpy(reason, solution.reason, sizeof reason);
         double *P = matrix(m, m);
@@ -288,14 +278,15 @@ static int design_theorem2(const DesignProblem *p, const Augmented *s, DesignRes
             return fail(message, size, "plant: the plant is not mean-square stabilisable: the system is not "
                         "mean-square stabilisable by state feedback");
         }
-        if (ric_min_rho(&h, fmax(p->rho, 1e-3), 1e-7, p->margin, -1.0, &smallest, P, &solution) != RIC_OK) {
+        if (ric_min_rho(&h, fmax(p->rho, MIN_RHO_START), MIN_RHO_RTOL, p->margin, -1.0, smallest, P, &solution)
+            != RIC_OK) {
+            *smallest = NAN;
             free(P);
             return fail(message, size, "rho: ρ = %.6g is infeasible for Theorem 2 (%s), and no feasible ρ was found",
                         p->rho, reason);
         }
         free(P);
-        return fail(message, size, "rho: ρ = %.6g is infeasible for Theorem 2 (%s); the smallest feasible ρ is %.6g "
-                    "(any ρ above it works)", p->rho, reason, smallest);
+        return fail(message, size, "rho: " MESSAGE_INFEASIBLE_THEOREM2, p->rho, reason, *smallest);
     }
     certify(&h, r->P2, p->rho, "H1", &certificate);
     if (!certificate.passed)
@@ -423,7 +414,7 @@ static void minimise_rho(Oracle *o, double *K) {
             slope = dot(count, g, d);
         }
         length = stored ? 1.0 : fmin(1.0, 1.0 / fmax(la_norm_fro(count, g), DBL_MIN));
-        for (tries = 0; tries < 40; tries++, length /= 2) {
+        for (tries = 0; tries < LINE_SEARCH_HALVINGS; tries++, length /= 2) {
             for (i = 0; i < count; i++) trial[i] = K[i] + length * d[i];
             f_trial = oracle(o, trial, trial_g);
             if (isfinite(f_trial) && f_trial <= f + ARMIJO * length * slope) {
@@ -434,7 +425,7 @@ static void minimise_rho(Oracle *o, double *K) {
         if (!accepted) break;
         for (i = 0; i < count; i++) step[i] = trial[i] - K[i], change[i] = trial_g[i] - g[i];
         sy = dot(count, step, change);
-        if (sy > 1e-14 * la_norm_fro(count, step) * la_norm_fro(count, change)) { /* curvature information */
+        if (sy > CURVATURE_RTOL * la_norm_fro(count, step) * la_norm_fro(count, change)) { /* curvature information */
             int k = (oldest + stored) % MEMORY;
             if (stored == MEMORY) oldest = (oldest + 1) % MEMORY;
             else stored++;
@@ -527,7 +518,8 @@ static int minimise_norm(Oracle *o, const double *K2, double target, double *K3,
             for (i = 0; i < count; i++) ray[i] = K3[i] / norm + turn * (-g[i] / length - K3[i] / norm);
             ray_length = la_norm_fro(count, ray);
             for (i = 0; i < count; i++) ray[i] /= ray_length;
-            if (ray_to_target(o, ray, target, 2 * norm, reached) && la_norm_fro(count, reached) < norm * (1 - 1e-12)) {
+            if (ray_to_target(o, ray, target, 2 * norm, reached)
+                && la_norm_fro(count, reached) < norm * (1 - NORM_DECREASE_RTOL)) {
                 la_copy(count, reached, K3);
                 break;
             }
@@ -544,7 +536,9 @@ done:
     return found ? DESIGN_OK : DESIGN_FAILED;
 }
 
-static int design_theorem3(const DesignProblem *p, const Augmented *s, DesignResult *r, char *message, size_t size) {
+/* smallest: where rho is infeasible, what the best gain found attains (else it is left alone) */
+static int design_theorem3(const DesignProblem *p, const Augmented *s, DesignResult *r, double *smallest,
+                           char *message, size_t size) {
     int n = s->n, nu = s->nu, count = nu * n, effort = p->theorem3 == THEOREM3_EFFORT, i, j, candidate;
     Oracle o;
     double *zero = matrix(count, 1), *start = matrix(count, 1), *g = matrix(count, 1), rho_open_loop, best_value;
@@ -583,12 +577,12 @@ static int design_theorem3(const DesignProblem *p, const Augmented *s, DesignRes
     }
     r->rho_K3 = oracle(&o, r->K3, g);
     if (r->rho_K3 > p->rho) {
-        fail(message, size, "rho: ρ = %.6g is infeasible for Theorem 3 (%s): the best error-feedback gain found "
-             "attains ρ = %.6g", p->rho, effort ? "effort" : "min-norm", r->rho_K3);
+        *smallest = r->rho_K3;
+        fail(message, size, "rho: " MESSAGE_INFEASIBLE_THEOREM3, p->rho, effort ? "effort" : "min-norm", r->rho_K3);
         goto done;
     }
     if (!error_feedback(s, r->K3, effort, &e)) goto done;
-    if (ric_solve(&e.h, p->rho, NULL, p->margin, 1e-11, 60, r->P3, &solution) != RIC_OK) {
+    if (ric_solve(&e.h, p->rho, NULL, p->margin, NEWTON_RTOL, NEWTON_STEPS, r->P3, &solution) != RIC_OK) {
         free_error_feedback(&e);
         fail(message, size, "rho: K3 does not attain ρ = %.6g (%s)", p->rho, solution.reason);
         goto done;
@@ -621,6 +615,41 @@ int worst_case_gain(const DesignProblem *p, const double *P, double *L) {
     return status;
 }
 
+/* Theorem 2, then Theorem 3 from its K2, at the problem's rho */
+static int design_stages(const DesignProblem *p, const Augmented *s, DesignResult *r, double *smallest, char *message,
+                         size_t size) {
+    int status = design_theorem2(p, s, r, smallest, message, size);
+    return status == DESIGN_OK ? design_theorem3(p, s, r, smallest, message, size) : status;
+}
+
+/* value rounded up to six significant digits: the level a message gives works as typed */
+static double rounded_up(double value) {
+    double scale = pow(10.0, 5.0 - floor(log10(value)));
+    return ceil(value * scale) / scale;
+}
+
+/* The infeasibility in message, restated with the smallest rho (to six digits) that both stages meet: from the level
+   the failing stage was found to meet, each round designs both stages (into r, whose design failed anyway); a stage
+   that fails says what it meets, the next level. fmu_hinf.synthesis.pipeline._smallest_for_both, in C. */
+static void smallest_for_both(const DesignProblem *p, const Augmented *s, DesignResult *r, double level, char *message,
+                              size_t size) {
+    DesignProblem at = *p;
+    char scratch[1024];
+    size_t used = strlen(message);
+    int round;
+    for (round = 0; round < SETTLE_ROUNDS; round++) {
+        double again = NAN;
+        at.rho = level = rounded_up(level);
+        if (design_stages(&at, s, r, &again, scratch, sizeof scratch) == DESIGN_OK) {
+            snprintf(message + used, size - used, MESSAGE_BOTH_STAGES, level);
+            return;
+        }
+        if (!isfinite(again)) break; /* failed for another reason: no level to give */
+        level = fmax(again, level * (1 + SETTLE_STEP));
+    }
+    snprintf(message + used, size - used, MESSAGE_NO_LEVEL, level);
+}
+
 int design_from_samples(const DesignProblem *p, int samples, const double *times, const double *Xr,
                         DesignResult *r, char *message, size_t size) {
     Augmented s;
@@ -633,9 +662,12 @@ int design_from_samples(const DesignProblem *p, int samples, const double *times
         free_augmented(&s);
         return fail(message, size, "design: out of memory");
     }
-    if ((status = check_reference_hurwitz(p, r->Ar_hat, message, size)) == DESIGN_OK &&
-        (status = design_theorem2(p, &s, r, message, size)) == DESIGN_OK &&
-        (status = design_theorem3(p, &s, r, message, size)) == DESIGN_OK) {
+    if ((status = check_reference_hurwitz(p, r->Ar_hat, message, size)) == DESIGN_OK) {
+        double smallest = NAN;
+        status = design_stages(p, &s, r, &smallest, message, size);
+        if (status != DESIGN_OK && isfinite(smallest)) smallest_for_both(p, &s, r, smallest, message, size);
+    }
+    if (status == DESIGN_OK) {
         Inequality h = theorem2(&s);
         if (ric_disturbance_gain(&h, r->P2, p->rho, r->L2) != LA_OK || ric_disturbance_gain(&h, r->P3, p->rho, r->L3))
             status = fail(message, size, "design: the worst-case disturbance gain is singular");

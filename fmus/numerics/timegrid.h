@@ -2,7 +2,7 @@
 #ifndef FMU_HINF_TIMEGRID_H
 #define FMU_HINF_TIMEGRID_H
 
-#define TIME_TOLERANCE 1e-9
+#include "settings.h" /* generated from fmu_hinf.core.settings: TIME_TOLERANCE */
 
 int same_time(double a, double b);
 double time_tolerance(double t);

@@ -46,6 +46,7 @@ def main(folder: Path) -> None:
                         call()
                     except CosimulationError:
                         pass
+                unit.reset()  # a refused call leaves a native FMU failed until it is reset
                 unit.initialize(0.0)
                 for call in (lambda: unit.set("x", np.full(scenario.n, np.nan)), lambda: unit.do_step(0.0, -1.0),
                              lambda: unit.do_step(7.0, 0.01), lambda: unit.set("rho", 2.0)):
