@@ -27,10 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def units(tmp_path_factory):
-    """Example 1's native FMUs: {fmi: BuiltFmus}."""
+    """Example 1's native FMUs: {fmi: BuiltFmus}, and its Python-source FMUs as {"python": BuiltFmus}."""
     scenario = load_scenario("example1")
-    return {fmi: build_fmus(scenario, tmp_path_factory.mktemp(f"native-fmi{fmi}"), native=True, fmi=fmi, check=False)
-            for fmi in native.FMI_VERSIONS}
+    built = {fmi: build_fmus(scenario, tmp_path_factory.mktemp(f"native-fmi{fmi}"), native=True, fmi=fmi, check=False)
+             for fmi in native.FMI_VERSIONS}
+    return {**built, "python": build_fmus(scenario, tmp_path_factory.mktemp("python"), check=False)}
 
 
 def _isolated(code: str, **values) -> dict:
@@ -171,16 +172,18 @@ def _set_raw(unit: Unit, names_values: list) -> int:
     return raw(unit, f"fmi{unit.fmi}Set{'Real' if unit.fmi == 2 else 'Float64'}", *args)
 
 
-@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+@pytest.mark.parametrize("fmi", [*native.FMI_VERSIONS, "python"])
 def test_a_set_with_one_value_refused_sets_none_of_them(units, fmi):
-    # check all, then apply all: a Discard used to come back with t_obs[1..12] already changed
+    # check all, then apply all: a Discard used to come back with t_obs[1..12] already changed (natively, and in
+    # the Python-source FMUs, which set element by element)
     with Unit(units[fmi]["controller"], "all-or-none") as unit:
         unit.enter_initialization(0.0)
         before = unit.get("t_obs").copy()
         changed = before + 1e-3
         changed[12] = float("nan")
         assert _set_raw(unit, [("rho", 2.0), ("t_obs", changed)]) == DISCARD
-        assert "t_obs = nan rejected" in unit.messages[-1].text
+        assert unit.messages[-1].text == ("t_obs[13] = nan rejected: values must be finite and at most 1e+50 in "
+                                          "magnitude; %.17g is kept" % before[12])
         assert np.array_equal(unit.get("t_obs"), before) and unit.get("rho") == 0.9
         # and an error: T1 before tN is refused, so rho set in the same call is not
         assert _set_raw(unit, [("rho", 2.0), ("T1", 0.5)]) == ERROR

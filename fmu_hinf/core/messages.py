@@ -38,7 +38,20 @@ BOTH_STAGES = "; the smallest ρ both stages meet is %.6g"
 NO_LEVEL = "; no ρ up to %.6g was found that both stages meet"
 """Added to an infeasibility when the rounds that look for such a level end without one."""
 
-MESSAGES = {"LATE_SAMPLE": LATE_SAMPLE, "NOT_FINITE_OUTPUT": NOT_FINITE_OUTPUT, "STEP_VARIANCE": STEP_VARIANCE,
+OUTPUT_SET = "Set refused: %s is an output of %s; only its inputs and parameters can be set"
+"""A host set an output: (element, unit)."""
+
+FIXED_SET = "Set refused: %s is a fixed parameter; it can be set only before ExitInitializationMode"
+"""A host set a fixed parameter after initialization: (element)."""
+
+NOT_A_VALUE = "%s = %g rejected: values must be finite and at most %g in magnitude; %.17g is kept"
+"""A Real that is not finite or beyond the largest value (a Discard): (element, value, largest, kept value)."""
+
+NOT_A_CODE = "%s = %d rejected: choose one of %s"
+"""An option's code outside its choices: (element, code, the choices)."""
+
+MESSAGES = {"OUTPUT_SET": OUTPUT_SET, "FIXED_SET": FIXED_SET, "NOT_A_VALUE": NOT_A_VALUE, "NOT_A_CODE": NOT_A_CODE,
+            "LATE_SAMPLE": LATE_SAMPLE, "NOT_FINITE_OUTPUT": NOT_FINITE_OUTPUT, "STEP_VARIANCE": STEP_VARIANCE,
             "INFEASIBLE_THEOREM2": INFEASIBLE_THEOREM2, "INFEASIBLE_THEOREM3": INFEASIBLE_THEOREM3,
             "BOTH_STAGES": BOTH_STAGES, "NO_LEVEL": NO_LEVEL}
 """Every shared message by its C name."""

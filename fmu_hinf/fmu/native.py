@@ -174,8 +174,10 @@ def variables_source(slots: list[Slot], starts: dict) -> str:
         v = slot.variable
         choice = CHOICES[v.option] if v.option else None
         options, legend = (len(choice.values), _c_string(choice.legend())) if choice else (0, "NULL")
+        dims = ", ".join(str(size) for size in (*slot.shape, 0, 0, 0)[:3])
         lines.append(f'    {{"{v.name}", {TYPE_ENUM[v.type]}, CAUSALITY_{v.causality.upper()}, '
-                     f'VARIABILITY_{v.fmi_variability.upper()}, {slot.offset}, {slot.count}, {options}, {legend}}},')
+                     f'VARIABILITY_{v.fmi_variability.upper()}, {slot.offset}, {slot.count}, {options}, {legend}, '
+                     f'{len(slot.shape)}, {{{dims}}}}},')
     lines += ["};", "", "const int FIRST_VR[NUMBER_OF_VARIABLES] = {" + ", ".join(str(s.first_vr) for s in slots) + "};"]
     for kind, (name, _) in C_TYPES.items():
         values = [value for slot in slots if slot.variable.type == kind

@@ -32,7 +32,7 @@ from pythonfmu.enums import Fmi2Status
 
 from ..core.errors import FmuHinfError
 from ..core.grid import same_time
-from ..core.messages import NOT_FINITE_OUTPUT
+from ..core.messages import FIXED_SET, NOT_A_CODE, NOT_A_VALUE, NOT_FINITE_OUTPUT, OUTPUT_SET
 from ..core.options import CHOICES
 from ..core.validation import LARGEST
 from .interface import CONFIG_FILE, Interface, Variable, base_name, element_names, unit_definitions
@@ -105,28 +105,32 @@ class GuardedSlave(Fmi2Slave):
         return get
 
     def _setter(self, variable: Variable, index: tuple, dtype, fmi_name: str):
-        def set_(value):
+        """The setter of one element: ``setter.check(value)`` refuses a value (raises :class:`Rejected`) without
+        setting anything; ``setter(value)`` checks, then sets."""
+        def check(value):
             if variable.causality == "output":
-                raise Rejected(f"Set refused: {fmi_name} is an output of {self.INTERFACE.model_identifier}; only "
-                               f"its inputs and parameters can be set")
+                raise Rejected(OUTPUT_SET % (fmi_name, self.INTERFACE.model_identifier))
             if variable.fmi_variability == "fixed" and self.phase in ("stepping", "terminated"):
-                raise Rejected(f"Set refused: {fmi_name} is a fixed parameter; it can be set only before "
-                               f"ExitInitializationMode")
+                raise Rejected(FIXED_SET % fmi_name)
             if self.phase == "terminated":
                 raise Rejected("Set refused: the FMU is terminated; reset it first")
             if dtype is float and not (math.isfinite(value) and abs(value) <= LARGEST):
-                raise Rejected(f"{fmi_name} = {value!r} rejected: values must be finite and at most {LARGEST:g} in "
-                               f"magnitude; {self.values[variable.name][index].item()!r} is kept", Fmi2Status.discard)
+                raise Rejected(NOT_A_VALUE % (fmi_name, value, LARGEST, self.values[variable.name][index].item()),
+                               Fmi2Status.discard)
             if variable.option is not None and value not in range(1, len(CHOICES[variable.option].values) + 1):
-                raise Rejected(f"{fmi_name} = {value} rejected: choose one of {CHOICES[variable.option].legend()}")
+                raise Rejected(NOT_A_CODE % (fmi_name, value, CHOICES[variable.option].legend()))
             bound = variable.bound
             if bound is not None:
                 limit = bound.limit if not isinstance(bound.limit, str) else float(self.values[bound.limit].flat[-1])
                 if not bound.holds(value, limit):
                     raise Rejected(bound.refusal(variable.name, value, limit))
             self.check_value(variable, index, value)
+
+        def set_(value):
+            check(value)
             self.values[variable.name][index] = value
             self.after_set(variable, index)
+        set_.check = check
         return set_
 
     def assign(self, name: str, value) -> None:
@@ -236,9 +240,13 @@ class GuardedSlave(Fmi2Slave):
                 raise Rejected(NOT_FINITE_OUTPUT % (variable.name, t, self.modelName))
 
     def _setter_loop(self, vrs, values, kind):
-        for vr, value in zip(vrs, values):
-            name = self.vars[vr].name
-            self._guard(f"fmi2Set{kind}({name})", lambda: self.vars[vr].setter(value))
+        # all or none, as the native FMUs: every value is checked before any is set
+        checked = [self._guard(f"fmi2Set{kind}({self.vars[vr].name})",
+                               lambda vr=vr, value=value: self.vars[vr].setter.check(value) or True, False)
+                   for vr, value in zip(vrs, values)]
+        if all(checked):
+            for vr, value in zip(vrs, values):
+                self._guard(f"fmi2Set{kind}({self.vars[vr].name})", lambda vr=vr, value=value: self.vars[vr].setter(value))
 
     def set_real(self, vrs, values):
         self._setter_loop(vrs, values, "Real")

@@ -191,23 +191,40 @@ Status instance_get(Instance *instance, int variable, int element, double *value
     return status;
 }
 
+const char *instance_element_name(int variable, int element, char *buffer, size_t size) {
+    const VariableInfo *info = &VARIABLES[variable];
+    int index[3], axis, remaining = element;
+    size_t used;
+    if (info->rank == 0) return info->name;
+    for (axis = info->rank - 1; axis >= 0; axis--) { /* row-major */
+        index[axis] = remaining % info->dims[axis];
+        remaining /= info->dims[axis];
+    }
+    used = (size_t)snprintf(buffer, size, "%s[%d", info->name, index[0] + 1);
+    for (axis = 1; axis < info->rank && used < size; axis++)
+        used += (size_t)snprintf(buffer + used, size - used, ",%d", index[axis] + 1);
+    if (used < size) snprintf(buffer + used, size - used, "]");
+    return buffer;
+}
+
 Status instance_check_set(Instance *instance, int variable, int element, double value) {
     const VariableInfo *info = &VARIABLES[variable];
+    char name[128];
     Status status;
     if (info->causality == CAUSALITY_OUTPUT)
-        return instance_fail(instance, "Set refused: %s is an output of %s; only its inputs and parameters can be "
-                             "set", info->name, MODEL_IDENTIFIER_TEXT);
+        return instance_fail(instance, MESSAGE_OUTPUT_SET, instance_element_name(variable, element, name, sizeof name),
+                             MODEL_IDENTIFIER_TEXT);
     if (info->variability == VARIABILITY_FIXED && instance->s.phase == PHASE_STEPPING)
-        return instance_fail(instance, "Set refused: %s is a fixed parameter; it can be set only before "
-                             "ExitInitializationMode", info->name);
+        return instance_fail(instance, MESSAGE_FIXED_SET, instance_element_name(variable, element, name, sizeof name));
     if (info->type == TYPE_REAL && !(isfinite(value) && fabs(value) <= LARGEST_VALUE)) {
-        instance_log(instance, STATUS_DISCARD, "%s = %g rejected: values must be finite and at most %g in "
-                     "magnitude; %.17g is kept", info->name, value, LARGEST_VALUE,
+        instance_log(instance, STATUS_DISCARD, MESSAGE_NOT_A_VALUE,
+                     instance_element_name(variable, element, name, sizeof name), value, LARGEST_VALUE,
                      instance->s.real[info->offset + element]);
         return STATUS_DISCARD;
     }
     if (info->options && (value < 1 || value > info->options))
-        return instance_fail(instance, "%s = %g rejected: choose one of %s", info->name, value, info->legend);
+        return instance_fail(instance, MESSAGE_NOT_A_CODE, instance_element_name(variable, element, name, sizeof name),
+                             (int)value, info->legend);
     if ((status = variables_check(instance, variable, value)) != STATUS_OK) return status;
     return model_check(instance, variable, element, value);
 }

@@ -32,6 +32,7 @@ typedef struct {
     int count;   /* number of elements (1 for a scalar) */
     int options; /* for an Integer option: its number of codes (1 ... options); 0 otherwise */
     const char *legend; /* for an Integer option: what its codes mean ("1 = milstein (...), 2 = em (...)") */
+    int rank, dims[3];  /* its shape (rank 0: a scalar), for the element names messages give ("A[1,2]") */
 } VariableInfo;
 
 extern const VariableInfo VARIABLES[NUMBER_OF_VARIABLES];
@@ -99,6 +100,8 @@ typedef enum { ACCESS_GET, ACCESS_SET } Access;
 Status instance_access(Instance *instance, const char *call, Access access);
 Status instance_check_variable(Instance *instance, const char *call, int variable, VariableType type);
 Status instance_get(Instance *instance, int variable, int element, double *value);
+/* The FMI 2.0 name of an element, 1-based ("x[2]", "A[1,2]"; a scalar's own name), as the messages give it. */
+const char *instance_element_name(int variable, int element, char *buffer, size_t size);
 Status instance_check_set(Instance *instance, int variable, int element, double value);
 void instance_apply_set(Instance *instance, int variable, int element, double value);
 
