@@ -218,17 +218,18 @@ def test_a_step_whose_end_is_not_a_later_time_is_refused(units, fmi, start, h, r
         assert info.value.status == ERROR and unit.messages[-1].text == reason
 
 
-@pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
+@pytest.mark.parametrize("fmi", [*native.FMI_VERSIONS, "python"])
 @pytest.mark.parametrize("parameters", [{"h": 1e-300}, {"t_obs": np.append(np.linspace(0.0, 0.95, 20), 1e44)}],
                          ids=["h", "t_obs"])
 def test_a_grid_of_more_steps_than_it_holds_is_refused_when_initialization_ends(units, fmi, parameters):
-    # (long) of 1e300 steps between two events was undefined behaviour in timegrid.c
+    # (long) of 1e300 steps between two events was undefined behaviour in timegrid.c; the Python-source source
+    # tried to make the whole grid (and says now what the native one says)
     with Unit(units[fmi]["exogenous"], "grid") as unit:
         unit.enter_initialization(0.0)
         for name, value in parameters.items():
             unit.set(name, value)
         with pytest.raises(CosimulationError) as info:
-            unit.call(f"fmi{fmi}ExitInitializationMode")
+            unit.call(f"fmi{unit.fmi}ExitInitializationMode")
         assert info.value.status == ERROR
         assert unit.messages[-1].text.startswith("h, t_obs, T1, Tf: the communication grid would have ")
         assert "; it holds at most 2147483647 steps between two events" in unit.messages[-1].text

@@ -14,10 +14,11 @@ True
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
+from .errors import InputError
+from .messages import GRID_FIELDS, GRID_TOO_FINE
 from .settings import NUMERICS
 
 TIME_TOLERANCE = NUMERICS.time_tolerance
@@ -58,11 +59,37 @@ def communication_grid(times, T1: float, Tf: float, h: float) -> np.ndarray:
     (K+1,) ndarray
     """
     events = np.unique(np.concatenate([np.asarray(times, dtype=float), [float(T1), float(Tf)]]))
+    most, segment = most_steps(events, h)
+    if not most <= NUMERICS.grid_max_steps:  # refused before anything of that size is made
+        raise InputError(GRID_FIELDS, GRID_TOO_FINE % (most, h, events[segment], events[segment + 1],
+                                                       NUMERICS.grid_max_steps))
     points = [events[:1]]
     for start, stop in zip(events[:-1], events[1:]):
-        count = max(1, math.ceil((stop - start) / h - TIME_TOLERANCE))
+        count = max(1, int(_steps_between(start, stop, h)))
         points.append(np.concatenate([start + h * np.arange(1, count), [stop]]))
     return np.concatenate(points)
+
+
+def _steps_between(start: float, stop: float, h: float) -> float:
+    """The steps of h from one event to the next, the last one shortened (inf or nan for a step that is none)."""
+    return float(np.ceil((stop - start) / h - TIME_TOLERANCE))
+
+
+def most_steps(events, h: float) -> tuple[float, int]:
+    """The most steps of h the grid takes between two of its (sorted) events, and the first segment that takes
+    them (a step that is not a number is more than any grid holds).
+
+    Examples
+    --------
+    >>> most_steps([0.0, 1.0, 3.0], 0.5)
+    (4.0, 1)
+    """
+    most, segment = 1.0, 0
+    for index, (start, stop) in enumerate(zip(events[:-1], events[1:])):
+        steps = _steps_between(start, stop, h)
+        if not steps <= most:
+            most, segment = steps, index
+    return most, segment
 
 
 def locate(grid: np.ndarray, t: float, h: float) -> tuple[float, float]:

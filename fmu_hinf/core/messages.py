@@ -50,7 +50,14 @@ NOT_A_VALUE = "%s = %g rejected: values must be finite and at most %g in magnitu
 NOT_A_CODE = "%s = %d rejected: choose one of %s"
 """An option's code outside its choices: (element, code, the choices)."""
 
-MESSAGES = {"OUTPUT_SET": OUTPUT_SET, "FIXED_SET": FIXED_SET, "NOT_A_VALUE": NOT_A_VALUE, "NOT_A_CODE": NOT_A_CODE,
+GRID_TOO_FINE = ("the communication grid would have %g steps of h = %g between its events %g and %g; it holds at "
+                 "most %d steps between two events")
+"""A step h too small for the grid: (steps, h, the two events, the most it holds), on :data:`GRID_FIELDS`."""
+
+GRID_FIELDS = "h, t_obs, T1, Tf"
+"""What a grid too fine for its events is refused on (the inputs that make it)."""
+
+MESSAGES = {"OUTPUT_SET": OUTPUT_SET, "GRID_TOO_FINE": GRID_TOO_FINE, "GRID_FIELDS": GRID_FIELDS, "FIXED_SET": FIXED_SET, "NOT_A_VALUE": NOT_A_VALUE, "NOT_A_CODE": NOT_A_CODE,
             "LATE_SAMPLE": LATE_SAMPLE, "NOT_FINITE_OUTPUT": NOT_FINITE_OUTPUT, "STEP_VARIANCE": STEP_VARIANCE,
             "INFEASIBLE_THEOREM2": INFEASIBLE_THEOREM2, "INFEASIBLE_THEOREM3": INFEASIBLE_THEOREM3,
             "BOTH_STAGES": BOTH_STAGES, "NO_LEVEL": NO_LEVEL}

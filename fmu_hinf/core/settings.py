@@ -32,6 +32,8 @@ class NumericalSettings:
                                            "point")
     largest_value: float = _setting(1e50, "the largest magnitude an input may have: products of a few such numbers "
                                           "stay finite")
+    grid_max_steps: int = _setting(2**31 - 1, "the most steps of h the communication grid takes between two events "
+                                              "(a step's index fits 32 bits)")
     # -- certificates and margins ----------------------------------------------------------------
     certificate_rtol: float = _setting(1e-9, "certificate tolerance relative to the data scale")
     design_margin: float = _setting(1e-6, "design margin: designs satisfy H(P) = -margin |Q| I, a strict certificate")

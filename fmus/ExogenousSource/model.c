@@ -31,9 +31,8 @@ Status model_start(Instance *instance) {
     m->event_count = grid_events(REAL(t_obs), DIM_samples, REAL(T1)[0], REAL(Tf)[0], m->events);
     most = grid_most_steps(m->events, m->event_count, REAL(h)[0], &segment);
     if (!(most <= (double)GRID_MAX_STEPS)) /* refused before any arithmetic on the grid */
-        return instance_fail(instance, "h, t_obs, T1, Tf: the communication grid would have %g steps of h = %g "
-                             "between its events %g and %g; it holds at most %ld steps between two events", most,
-                             REAL(h)[0], m->events[segment], m->events[segment + 1], GRID_MAX_STEPS);
+        return instance_fail(instance, MESSAGE_GRID_FIELDS ": " MESSAGE_GRID_TOO_FINE, most, REAL(h)[0], m->events[segment],
+                             m->events[segment + 1], GRID_MAX_STEPS);
     draw(instance, instance->s.time);
     return STATUS_OK;
 }

@@ -7,7 +7,8 @@ from fmu_hinf.core.messages import STEP_VARIANCE
 from fmu_hinf.core.signals import SIGNALS, SignalStream, parse_signal
 from fmu_hinf.core.streams import BROWNIAN, path_generator
 from fmu_hinf.fmu.interface import SOURCE
-from fmu_hinf.fmu.slave import Fmi2Status, GuardedSlave
+from fmu_hinf.core.errors import InputError
+from fmu_hinf.fmu.slave import Fmi2Status, GuardedSlave, Rejected
 
 
 class ExogenousSource(GuardedSlave):
@@ -33,7 +34,10 @@ class ExogenousSource(GuardedSlave):
         dimensions = self.config["dimensions"]
         self.streams = {name: SignalStream(parse_signal(name, self.config["disturbances"][name], dimensions["n" + name]),
                                            seed, path) for name in SIGNALS}
-        self.grid = communication_grid(v["t_obs"], float(v["T1"]), float(v["Tf"]), float(v["h"]))
+        try:
+            self.grid = communication_grid(v["t_obs"], float(v["T1"]), float(v["Tf"]), float(v["h"]))
+        except InputError as error:  # a grid too fine: refused as the native source refuses it
+            raise Rejected(str(error)) from None
 
     def start(self):
         self._draw(self.time)

@@ -41,22 +41,22 @@ double grid_most_steps(const double *events, int count, double h, int *segment) 
 }
 
 /* the number of steps between two events: the last one shortened to land on the second (at most GRID_MAX_STEPS,
-   and no cast of what a long cannot hold) */
-static long segment_steps(double start, double stop, double h) {
+   and no cast of what the type cannot hold; long long: a long is 32 bits on Windows) */
+static long long segment_steps(double start, double stop, double h) {
     double count = steps_between(start, stop, h);
     if (!(count < (double)GRID_MAX_STEPS)) return GRID_MAX_STEPS;
-    return count < 1 ? 1 : (long)count;
+    return count < 1 ? 1 : (long long)count;
 }
 
 /* point j of the segment from events[s]: events[s] + h j, and the next event for j = steps */
-static double point_at(const double *events, double h, int s, long steps, long j) {
+static double point_at(const double *events, double h, int s, long long steps, long long j) {
     return j <= 0 ? events[s] : j >= steps ? events[s + 1] : events[s] + h * (double)j;
 }
 
 void grid_locate(const double *events, int count, double h, double t, double *point, double *step) {
     double values[5], following[5];
     int last[5], n = 0, i, s = 0, index = -1;
-    long steps, j0, j;
+    long long steps, j0, j;
     if (count == 0) {
         *point = t, *step = h;
         return;
@@ -68,7 +68,7 @@ void grid_locate(const double *events, int count, double h, double t, double *po
         steps = segment_steps(events[s], events[s + 1], h);
         /* the index of the point below t; beyond three steps outside the segment no candidate is in it, so bounding
            it there gives the same points, and a cast of any t (far, infinite or not a number) is defined */
-        j0 = (long)fmax(-3.0, fmin(floor((t - events[s]) / h), (double)steps + 3.0));
+        j0 = (long long)fmax(-3.0, fmin(floor((t - events[s]) / h), (double)steps + 3.0));
         for (j = j0 - 1; j <= j0 + 2; j++) {
             if (j < 0 || j > steps) continue;
             values[n] = point_at(events, h, s, steps, j);

@@ -8,7 +8,6 @@ int same_time(double a, double b);
 double time_tolerance(double t);
 /* The stage of the step that starts at t: 1 before tN, 2 from tN, 3 from T1. */
 int stage_at(double t, double tN, double T1);
-#define GRID_MAX_STEPS 2147483647L /* the most steps between two events: a step's index fits a long everywhere */
 
 /* The events of the grid (the observation times, T1, Tf), sorted without repeats; returns their number. */
 int grid_events(const double *times, int samples, double T1, double Tf, double *events);
