@@ -177,7 +177,8 @@ class ClosedLoop:
         return _replayed(self.scenario, self.times[k + 1])
 
 
-def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturbance: str = "scenario") -> ClosedLoop:
+def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturbance: str = "scenario",
+                gains=None) -> ClosedLoop:
     """The closed loop of a scenario under a design.
 
     Parameters
@@ -191,6 +192,10 @@ def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturb
         certificates are about.
     disturbance : {"scenario", "worst-case"}
         The scenario's signals, or the worst case v* (P2 in stage 2, P3 in stage 3).
+    gains : sequence of three (nu, 2n) array_like, optional
+        ``u = gains[s − 1] · x̃`` on stage s instead of the hybrid law of the design (0, K2 [x; xr], K3 (x − xr)):
+        another controller on the same stage windows, such as one that stays in stage 2 after T1
+        (:mod:`~fmu_hinf.analysis.forks`). Not with the worst case, whose v* is the design's.
 
     Returns
     -------
@@ -211,6 +216,12 @@ def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturb
         raise InputError("disturbance", f"unknown disturbance {disturbance!r}; choose one of {', '.join(DISTURBANCES)}")
     plant, n = scenario.plant, scenario.n
     worst = disturbance == "worst-case" or scenario.worst_case
+    if gains is not None:
+        if worst:
+            raise InputError("disturbance", "the worst case v* is that of the design's own law; another law has another")
+        gains = [np.asarray(gain, dtype=float) for gain in gains]
+        if len(gains) != 3 or any(gain.shape != (plant.nu, 2 * n) for gain in gains):
+            raise InputError("gains", f"three stage gains of shape ({plant.nu}, {2 * n}) on x̃ = [x; xr]")
     times = scenario.grid()
     stage = stage_schedule(times, scenario.tN, scenario.T1)
     A1, B1, B2 = disturbance_blocks(plant, scenario.B3)
@@ -225,7 +236,8 @@ def closed_loop(scenario: Scenario, design, *, model: str = "simulated", disturb
         worst_gain = None
         if worst:
             worst_gain = np.zeros((scenario.nv, 2 * n)) if s == 1 else design.worst_case_gain(s)
-        stages.append(StageLoop(s, stage_gain(s, design.K2, design.K3, n, plant.nu), worst_gain, open_drift, A1.copy(),
+        gain = stage_gain(s, design.K2, design.K3, n, plant.nu) if gains is None else gains[s - 1]
+        stages.append(StageLoop(s, gain, worst_gain, open_drift, A1.copy(),
                                 control_input, B1, B2, error_weight, scenario.R,
                                 None if s == 1 else (design.P2 if s == 2 else design.P3)))
     random = any(signal.is_random for signal in scenario.disturbances.values()) and not worst

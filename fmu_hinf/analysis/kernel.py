@@ -244,8 +244,21 @@ class Structure(namedtuple("Structure", Coefficients._fields)):
             mask = np.asarray(array) != 0
             trailing = 2 if name in ("M0", "M1", "M2", "Kx", "Q", "R") else 1
             mask = mask.reshape((-1,) + mask.shape[mask.ndim - trailing:]).any(axis=0)
-            masks.append(tuple(map(tuple, mask.tolist())) if trailing == 2 else tuple(mask.tolist()))
+            masks.append(_nested(mask))
         return cls(*masks)
+
+    @classmethod
+    def union(cls, structures) -> "Structure":
+        """Nonzero where any of ``structures`` is: one kernel for several loops of the same dimensions (the
+        alternatives of a fork), which then compile once."""
+        structures = list(structures)
+        return cls(*(_nested(np.logical_or.reduce([np.asarray(getattr(one, name)) for one in structures]))
+                     for name in cls._fields))
+
+    def covers(self, other: "Structure") -> bool:
+        """True when every coefficient nonzero in ``other`` is nonzero here (a kernel for this structure runs it)."""
+        return all(not np.any(np.asarray(getattr(other, name)) & ~np.asarray(getattr(self, name)))
+                   for name in self._fields)
 
     def flops(self, second_moments: bool = True) -> int:
         """Floating-point operations of one path-step of the kernel generated for this structure (an FMA
@@ -262,6 +275,11 @@ class Structure(namedtuple("Structure", Coefficients._fields)):
             + (2 * upper(self.R) + nu) + 12  # e, |e|², e'Qe, u, u'Ru, sqrt and five sums
         moments = n + (n * (n + 1) if second_moments else 0)  # Σ x and Σ x x' (upper triangle)
         return update + integrands + moments
+
+
+def _nested(mask: np.ndarray) -> tuple:
+    """A boolean array as the nested tuples a :class:`Structure` holds (hashable: it names a kernel)."""
+    return tuple(map(tuple, mask.tolist())) if mask.ndim == 2 else tuple(mask.tolist())
 
 
 def _unrolled_source(n: int, nu: int, structure: Structure | None = None) -> str:
@@ -449,19 +467,23 @@ def _unrolled_kernel(n: int, nu: int, structure: Structure | None = None):
     return _unrolled[key]
 
 
-def _dispatcher(n: int, nu: int, coefficients: Coefficients, unrolled: bool, structural_zeros: bool):
-    """The compiled function :func:`accumulate` runs for these coefficients (generated or general)."""
+def _dispatcher(n: int, nu: int, coefficients: Coefficients, unrolled: bool, structural_zeros: bool,
+                structure: Structure | None = None):
+    """The compiled function :func:`accumulate` runs for these coefficients (generated or general), generated for
+    ``structure`` when given (it must cover the coefficients' own)."""
     if not unrolled:
         return _get_kernel()
-    return _unrolled_kernel(n, nu, Structure.of(*coefficients) if structural_zeros else None)
+    if structure is None and structural_zeros:
+        structure = Structure.of(*coefficients)
+    return _unrolled_kernel(n, nu, structure)
 
 
-def machine_code(loop, maps) -> str:
+def machine_code(loop, maps, structure: Structure | None = None) -> str:
     """Where :func:`accumulate`'s machine code for this loop comes from: ``"ready"`` (this process has it),
     ``"cached"`` (numba's cache on disk holds it: loading takes a fraction of a second) or ``"compile"``
     (once per machine and loop structure; see :data:`COMPILE_TIME`)."""
     n = loop.n
-    dispatcher = _dispatcher(n, loop.scenario.plant.nu, _coefficients(loop, maps), generated(n), True)
+    dispatcher = _dispatcher(n, loop.scenario.plant.nu, _coefficients(loop, maps), generated(n), True, structure)
     if dispatcher.signatures:
         return "ready"
     cache = getattr(getattr(getattr(dispatcher, "_cache", None), "_cache_file", None), "_index_path", None)
@@ -473,13 +495,26 @@ COMPILE_TIME = "20 s to 3 minutes"
 machine with the random streams already compiled, 149 s reported for a first run on a fresh machine."""
 
 
-def warm_up(loop, maps, *, second_moments: bool = True) -> None:
+def warm_up(loop, maps, *, second_moments: bool = True, structure: Structure | None = None) -> None:
     """Compile (or load) the kernel for this loop by running it on one path whose results are dropped, so that
     the timing of the paths that count does not include it."""
     if generated(loop.n):
-        accumulate(loop, maps, streams=(0, 0, 1, False), second_moments=second_moments)
+        accumulate(loop, maps, streams=(0, 0, 1, False), second_moments=second_moments, structure=structure)
     else:
         accumulate(loop, maps, np.zeros((1, maps.h.size)), second_moments=second_moments)
+
+
+def prepare(loop, maps, *, second_moments: bool = True, structure: Structure | None = None, notify=None) -> None:
+    """Have the kernel for this loop (or ``structure``) ready before the paths that count: compile or load it,
+    saying which in one line to ``notify`` (a compile takes :data:`COMPILE_TIME`, a load a fraction of a second)."""
+    source = machine_code(loop, maps, structure)
+    if source == "ready":
+        return
+    if notify is not None:
+        notify(f"compiling the Monte Carlo kernel for this loop (once per machine and loop structure, usually "
+               f"{COMPILE_TIME}; later runs load it)" if source == "compile" else
+               "loading the compiled Monte Carlo kernel from the cache")
+    warm_up(loop, maps, second_moments=second_moments, structure=structure)
 
 
 def generated(n: int) -> bool:
@@ -507,7 +542,7 @@ def structure(loop, maps) -> Structure:
 
 def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | None = None,
                second_moments: bool = True, threads: int | None = None, unrolled: bool = True,
-               structural_zeros: bool = True):
+               structural_zeros: bool = True, structure: Structure | None = None):
     """Run the kernel on a deterministic closed loop; returns (integrals, z_tN, z_T1, final_x2, sum_z, sum_zz).
 
     Parameters
@@ -527,6 +562,9 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     structural_zeros : bool
         Generate the kernel for the coefficients that are nonzero (:class:`Structure`); False generates it
         for any loop of these dimensions (a benchmark's baseline).
+    structure : Structure, optional
+        Generate it for this structure instead, one that covers the loop's (:meth:`Structure.union` of several
+        loops' structures: they share one kernel).
 
     The results are what :class:`~fmu_hinf.analysis.engine.Accumulator` holds
     after the same paths; ``sum_z``, ``sum_zz`` are summed over paths, not averaged.
@@ -552,6 +590,8 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     sum_z = np.zeros((threads, steps + 1, 2 * n))
     sum_zz = np.zeros((threads, steps + 1, 2 * n, 2 * n) if second_moments else (threads, 1, 1, 1))
     c = _coefficients(loop, maps)
+    if structure is not None and not structure.covers(Structure.of(*c)):
+        raise InputError("structure", "leaves out coefficients that are nonzero in this loop")
     contiguous = lambda a, dtype=float: np.ascontiguousarray(a, dtype=dtype)  # noqa: E731
     arguments = [contiguous(loop.scenario.plant.x0), contiguous(loop.reference), contiguous(maps.h),
                  contiguous(loop.stage, np.int64), contiguous(maps.index, np.int64), c.M0, c.M1, c.M2, c.b0, c.b1,
@@ -559,7 +599,7 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
                  bool(second_moments), threads, integrals, z_tN, z_T1, final_x2, sum_z, sum_zz]
     if unrolled:
         arguments += [draw, *stream_words(seed, BROWNIAN), int(first_path), int(paths), bool(antithetic)]
-    _dispatcher(n, nu, c, unrolled, structural_zeros)(*arguments)
+    _dispatcher(n, nu, c, unrolled, structural_zeros, structure)(*arguments)
     total_zz = None
     if second_moments:
         total_zz = sum_zz.sum(axis=0)

@@ -281,7 +281,7 @@ def _terminal(loop: ClosedLoop, S_at) -> dict:
 
 @single_threaded
 def exact_moments(scenario: Scenario, design, *, model: str = "simulated", control: str = "hold",
-                  disturbance: str = "scenario") -> Moments:
+                  disturbance: str = "scenario", gains=None) -> Moments:
     """Mean and second moment of x̃ on the grid, and the (★) integrals, of the continuous-time loop.
 
     Parameters
@@ -296,6 +296,8 @@ def exact_moments(scenario: Scenario, design, *, model: str = "simulated", contr
         Zero-order hold of u (and of v*) over each step, or feedback on z(t).
     disturbance : {"scenario", "worst-case"}
         The scenario's signals, or the worst case v* (P2 in stage 2, P3 in stage 3).
+    gains : sequence of three (nu, 2n) array_like, optional
+        Another law on the same stage windows (see :func:`~fmu_hinf.analysis.closed_loop.closed_loop`).
 
     Returns
     -------
@@ -316,21 +318,22 @@ def exact_moments(scenario: Scenario, design, *, model: str = "simulated", contr
     >>> bool(0 < lhs <= rhs)
     True
     """
-    return _continuous_moments(scenario, design, model, control, disturbance, _Propagator)
+    return _continuous_moments(scenario, design, model, control, disturbance, _Propagator, gains)
 
 
 @single_threaded
 def _exact_moments_by_ode(scenario: Scenario, design, *, model: str = "simulated", control: str = "hold",
-                          disturbance: str = "scenario") -> Moments:
+                          disturbance: str = "scenario", gains=None) -> Moments:
     """:func:`exact_moments` by integrating the moment equations (the reference of the tests and benchmarks)."""
-    return _continuous_moments(scenario, design, model, control, disturbance, _OdeStep)
+    return _continuous_moments(scenario, design, model, control, disturbance, _OdeStep, gains)
 
 
-def _continuous_moments(scenario: Scenario, design, model: str, control: str, disturbance: str, step) -> Moments:
+def _continuous_moments(scenario: Scenario, design, model: str, control: str, disturbance: str, step,
+                        gains=None) -> Moments:
     """The continuous-time moments, step by step with ``step`` (:class:`_Propagator`, or :class:`_OdeStep`)."""
     if control not in CONTROLS:
         raise InputError("control", f"unknown control {control!r}; choose one of {', '.join(CONTROLS)}")
-    loop = closed_loop(scenario, design, model=model, disturbance=disturbance)
+    loop = closed_loop(scenario, design, model=model, disturbance=disturbance, gains=gains)
     _require_known_disturbances(loop)
     n, times = loop.n, loop.times
     steps = np.diff(times)
@@ -351,10 +354,17 @@ def _continuous_moments(scenario: Scenario, design, model: str, control: str, di
         random = _random_coordinates(n, A, F, N, G, stage_loop.input_diffusion)
         return lambda h: step(A, F, N, G, stage_loop.input_drift, stage_loop.input_diffusion, h, weights, random)
 
-    def first_step(stage_loop):  # stage 1: the plant alone, the reference being deterministic (u = v* = 0)
-        zero = np.zeros((n, n))
-        return lambda h: step(stage_loop.open_drift[:n, :n], zero, stage_loop.open_diffusion[:n, :n], zero,
-                              stage_loop.input_drift[:n], stage_loop.input_diffusion[:n], h, [], np.arange(n))
+    def first_step(stage_loop):
+        # stage 1: the plant alone, the reference being deterministic (v* = 0). A law that acts in stage 1 (an
+        # oracle's) feeds back x and the known reference, which joins v as an input held over the step
+        plant_rows = stage_loop.control_input[:n]
+        A, F = stage_loop.open_drift[:n, :n], plant_rows @ stage_loop.gain[:, :n]
+        if continuous:
+            A, F = A + F, np.zeros_like(F)
+        inputs = np.hstack([stage_loop.input_drift[:n], plant_rows @ stage_loop.gain[:, n:]])
+        noise = np.hstack([stage_loop.input_diffusion[:n], np.zeros((n, n))])
+        return lambda h: step(A, F, stage_loop.open_diffusion[:n, :n], np.zeros((n, n)), inputs, noise, h, [],
+                              np.arange(n))
 
     lengths = np.round(steps, 14).tolist()
 
@@ -364,7 +374,7 @@ def _continuous_moments(scenario: Scenario, design, model: str, control: str, di
         key = (stage_loop.stage, lengths[k])
         if key not in steppers:
             steppers[key] = (first_step if stage_loop.stage == 1 else stage_step)(stage_loop)(steps[k])
-        return steppers[key](m, P, loop.v[k])
+        return steppers[key](m, P, np.r_[loop.v[k], loop.reference[k]] if stage_loop.stage == 1 else loop.v[k])
 
     m, P, k = scenario.plant.x0.copy(), np.zeros((n, n)), 0
     while k < steps.size and loop.stage[k] == 1:
@@ -396,7 +406,8 @@ def _continuous_moments(scenario: Scenario, design, model: str, control: str, di
 
 
 @single_threaded
-def scheme_moments(scenario: Scenario, design, *, scheme: str | None = None, disturbance: str = "scenario") -> Moments:
+def scheme_moments(scenario: Scenario, design, *, scheme: str | None = None, disturbance: str = "scenario",
+                   gains=None) -> Moments:
     """Exact mean and second moment of the discrete scheme the simulations run (bias included).
 
     Monte Carlo estimates exactly these numbers; their difference from
@@ -409,6 +420,8 @@ def scheme_moments(scenario: Scenario, design, *, scheme: str | None = None, dis
     scheme : {"milstein", "em"}, optional
         Default: the scenario's.
     disturbance : {"scenario", "worst-case"}
+    gains : sequence of three (nu, 2n) array_like, optional
+        Another law on the same stage windows (see :func:`~fmu_hinf.analysis.closed_loop.closed_loop`).
 
     Returns
     -------
@@ -423,7 +436,7 @@ def scheme_moments(scenario: Scenario, design, *, scheme: str | None = None, dis
     >>> float(moments.mean[0, 0]), moments.second.shape
     (3.0, (601, 2, 2))
     """
-    loop = closed_loop(scenario, design, disturbance=disturbance)
+    loop = closed_loop(scenario, design, disturbance=disturbance, gains=gains)
     _require_known_disturbances(loop)
     maps = step_maps(loop, scheme)
     n, times = loop.n, loop.times

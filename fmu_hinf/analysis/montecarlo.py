@@ -35,10 +35,16 @@ _INTEGRAL, _ZPZ_TN, _ZPZ_T1, _FINAL = slice(0, len(QUANTITIES) * 3), _SIZE - 3, 
 
 class PathStatistics:
     """Mean and covariance of the per-path measurements, merged chunk by chunk (Chan, Golub and LeVeque's
-    pairwise update: exact, with no sum of squares to cancel)."""
+    pairwise update: exact, with no sum of squares to cancel). ``size`` measurements per path: by default
+    those of :data:`PER_PATH`."""
 
-    def __init__(self):
-        self.count, self.mean, self.centred = 0, np.zeros(_SIZE), np.zeros((_SIZE, _SIZE))
+    def __init__(self, size: int = _SIZE):
+        self.count, self.mean, self.centred = 0, np.zeros(size), np.zeros((size, size))
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The sample covariance of the measurements over the paths so far."""
+        return self.centred / (self.count - 1)
 
     def add(self, block: np.ndarray) -> None:
         count = block.shape[0]
@@ -231,13 +237,7 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
             design = design_on_common_reference(scenario, times, common_reference(scenario))
         loop = closed_loop(scenario, design)
         maps = step_maps(loop, scheme)
-        source = kernel.machine_code(loop, maps)
-        if source != "ready":
-            if notify is not None:
-                notify(f"compiling the Monte Carlo kernel for this loop (once per machine and loop structure, "
-                       f"usually {kernel.COMPILE_TIME}; later runs load it)" if source == "compile" else
-                       "loading the compiled Monte Carlo kernel from the cache")
-            kernel.warm_up(loop, maps, second_moments=second_moments)
+        kernel.prepare(loop, maps, second_moments=second_moments, notify=notify)
     if progress is not None:
         progress(0)
     for first in range(0, paths, chunk):
