@@ -13,6 +13,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.scenario import Scenario
+from .forks import fork_summary
 from .moments import exact_moments, scheme_moments
 from .montecarlo import MonteCarlo
 
@@ -43,8 +44,44 @@ def _moment_figures(scenario: Scenario, mc: MonteCarlo, scheme: str) -> tuple[di
     return exact, [theorem.star(rho, stage) for stage in STAGES], weak, None
 
 
+def squared(unit: str | None) -> str | None:
+    """The unit of a square: ``m`` → ``m²``, ``m/s`` → ``(m/s)²``; None stays None.
+
+    Examples
+    --------
+    >>> squared("m"), squared("m/s"), squared(None)
+    ('m²', '(m/s)²', None)
+    """
+    if unit is None:
+        return None
+    return f"{unit}²" if unit.isalnum() else f"({unit})²"
+
+
+def summary_units(scenario: Scenario) -> dict:
+    """The unit of every kind of figure a Monte Carlo summary holds (None where the scenario gives none).
+
+    |e| and its statistics are in the unit of x — when every component shares one; ``e_components`` lists
+    each component's. (★) is in the unit of e'Qe + u'Ru times seconds, ``s·[e'Qe + u'Ru]``: the weights Q and R
+    carry whatever makes the two terms one unit, which the scenario does not say. The fork's RMS of u is
+    R-weighted, √(E (1/T)∫u'Ru dt): in the unit of u where R = I.
+
+    Examples
+    --------
+    >>> from fmu_hinf import load_scenario
+    >>> units = summary_units(load_scenario("example1").replace(units={"x": "m", "u": "N"}))
+    >>> units["stage_rms_e"], units["E_x_Tf_squared"], units["fork_rms_u"], units["time"]
+    ('m', 'm²', 'N', 's')
+    """
+    e, u = scenario.unit("e"), scenario.unit("u")
+    return {"time": "s", "e_components": [scenario.unit("e", i) for i in range(scenario.n)],
+            "stage_mean_e": e, "stage_rms_e": e, "E_x_Tf_squared": squared(e),
+            "star": "s·[e'Qe + u'Ru]",
+            "fork_rms_e": e, "fork_difference": e, "fork_rms_u": u if np.allclose(scenario.R, np.eye(len(scenario.R)))
+            else "the unit of √(u'Ru)", "fork_ratio": "1", "fork_p_first_better": "1"}
+
+
 def monte_carlo_summary(scenario: Scenario, mc: MonteCarlo, *, scheme: str | None = None,
-                        antithetic: bool = False) -> dict:
+                        antithetic: bool = False, fork=None) -> dict:
     """Every figure of a Monte Carlo run, with its standard error, beside the exact moments' figures.
 
     Parameters
@@ -56,13 +93,17 @@ def monte_carlo_summary(scenario: Scenario, mc: MonteCarlo, *, scheme: str | Non
         The scheme the run used (default: the scenario's).
     antithetic : bool
         Whether the run used antithetic pairs (recorded).
+    fork : Fork, optional
+        A paired fork of the same scenario (:func:`~fmu_hinf.analysis.forks.run_fork`), summarised as ``fork``
+        (:func:`~fmu_hinf.analysis.forks.fork_summary`).
 
     Returns
     -------
     dict
         Plain data (lists and floats, None where unknown): the stage statistics, both sides of (★) per stage
         from the Monte Carlo, the scheme's and the continuous loop's exact moments and the theorem's loop,
-        E|x(Tf)|², the weak error, and notes on what the columns mean.
+        E|x(Tf)|², the weak error, notes on what the columns mean, the stage windows (``windows``, s), the
+        ``units`` of every kind of figure (:func:`summary_units`), and the ``fork`` (None without one).
 
     Examples
     --------
@@ -102,4 +143,6 @@ def monte_carlo_summary(scenario: Scenario, mc: MonteCarlo, *, scheme: str | Non
         "E_x_Tf_squared_mc": final[0], "E_x_Tf_squared_mc_se": final[1],
         "E_x_Tf_squared_scheme": exact["scheme"]["final"], "E_x_Tf_squared_exact": exact["exact"]["final"],
         "weak_error": weak, "exact_note": exact_note, "star_note": star_note, "adaptation": mc.adaptation,
+        "windows": [[float(mc.t[:-1][mc.stage == s][0]), float(mc.t[1:][mc.stage == s][-1])] for s in (1, 2, 3)],
+        "units": summary_units(scenario), "fork": None if fork is None else fork_summary(scenario, fork),
     }

@@ -53,7 +53,7 @@ from .closed_loop import closed_loop, common_reference, step_maps
 from .engine import Accumulator, integrate
 from .montecarlo import MAX_PATHS, PathStatistics, design_on_common_reference
 from .noise import exogenous_inputs
-from .performance import QUANTITIES, stage_durations
+from .performance import QUANTITIES, Z95, stage_durations
 
 ALTERNATIVES = ("hybrid", "stay2", "open", "oracle", "known_ar")
 """The controllers a fork runs, in this order (see the module's text)."""
@@ -76,23 +76,20 @@ class Comparison:
 
 
 COMPARISONS = (
-    Comparison("T1", "hybrid", "stay2", 3, "stage 3 against staying in stage 2 (the fork at T1)"),
-    Comparison("tN", "hybrid", "open", 2, "stage 2 against staying in stage 1 (the fork at tN)"),
-    Comparison("tN", "hybrid", "open", 3, "stages 2 and 3 against staying in stage 1, after T1"),
-    Comparison("learning", "hybrid", "known_ar", 2, "the learnt Âr against the true Ar, stage 2"),
-    Comparison("learning", "hybrid", "known_ar", 3, "the learnt Âr against the true Ar, stage 3"),
-    Comparison("oracle", "hybrid", "oracle", 1, "the hybrid against the oracle, stage 1"),
-    Comparison("oracle", "hybrid", "oracle", 2, "the hybrid against the oracle, stage 2"),
-    Comparison("oracle", "hybrid", "oracle", 3, "the hybrid against the oracle, stage 3"),
+    Comparison("T1", "hybrid", "stay2", 3, "stage 3 vs staying in stage 2"),
+    Comparison("tN", "hybrid", "open", 2, "stage 2 vs staying in stage 1"),
+    Comparison("tN", "hybrid", "open", 3, "stages 2, 3 vs staying in stage 1"),
+    Comparison("learning", "hybrid", "known_ar", 2, "learnt Âr vs true Ar"),
+    Comparison("learning", "hybrid", "known_ar", 3, "learnt Âr vs true Ar"),
+    Comparison("oracle", "hybrid", "oracle", 1, "hybrid vs oracle"),
+    Comparison("oracle", "hybrid", "oracle", 2, "hybrid vs oracle"),
+    Comparison("oracle", "hybrid", "oracle", 3, "hybrid vs oracle"),
 )
 """What a fork reports: for each, the two RMS |e| on the window, their paired difference and ratio, and the
 probability that the first is below the second on a path."""
 
 MEASURED = ("e2", "uRu")
 """Per alternative and stage window: the integrals of |e|² and of u'Ru (in this order, windows 1–3 each)."""
-
-Z95 = 1.959963984540054
-"""The 97.5 % quantile of the standard normal: a 95 % interval is the estimate ± Z95 standard errors."""
 
 
 @dataclass(frozen=True)
@@ -285,8 +282,8 @@ def _stage1_reference(scenario: Scenario, times: np.ndarray) -> np.ndarray:
     return np.array([replay(scenario.times, scenario.Xr, t) for t in times[:last + 1]])
 
 
-def _check(scenario: Scenario, engine: str) -> bool:
-    """Refuse what a fork cannot compare; True when the compiled kernel runs it."""
+def check_fork(scenario: Scenario, engine: str = "auto") -> bool:
+    """Refuse, by field, what a fork cannot compare; True when the compiled kernel runs it."""
     if not isinstance(scenario, Scenario):
         raise InputError("scenario", f"expected a Scenario (see fmu_hinf.load_scenario), got {type(scenario).__name__}")
     if scenario.adaptation.enabled:
@@ -351,7 +348,7 @@ def run_fork(scenario: Scenario, paths: int, *, seed: int | None = None, scheme:
     >>> bool(at_T1["difference_se"] < at_T1["difference_se_unpaired"])
     True
     """
-    fast = _check(scenario, engine)
+    fast = check_fork(scenario, engine)
     paths, chunk = as_count("paths", paths, minimum=2, why="a standard error needs two"), as_count("chunk", chunk)
     if paths > MAX_PATHS:
         raise InputError("paths", f"at most {MAX_PATHS:,} (a path's index is an FMI Integer), got {paths:,}")

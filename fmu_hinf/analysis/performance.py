@@ -36,6 +36,9 @@ QUANTITIES = ("abs_e", "e2", "eQe", "uRu", "v2")
 
 STAGES = (1, 2, 3)
 
+Z95 = 1.959963984540054
+"""The 97.5 % quantile of the standard normal: a 95 % interval is the estimate ± Z95 standard errors."""
+
 
 def integrands(x, xr, u, v, Q, R) -> np.ndarray:
     """``|e|, |e|², e'Qe, u'Ru, |v|²`` at each point: shape (5, …) for inputs (…, n), (…, nu), (…, nv)."""

@@ -74,19 +74,37 @@ def _note(quiet: bool):
 def _montecarlo(args) -> int:
     from ..analysis.comparison import monte_carlo_summary
     from ..analysis.montecarlo import run_monte_carlo
+    from .reports import format_fork, in_unit, mixed_units_note, results_folder, write_montecarlo_results
 
     scenario = _scenario(args)
-    with progress(args.paths, "montecarlo", "path", quiet=args.json) as advance:
-        # the per-point second moments are the costliest statistic, and nothing here prints them
-        mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
-                             chunk=args.chunk, second_moments=False, progress=advance, notify=_note(args.json))
-    summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic)
+    output = Path(args.output) if args.output else None
+    with removed_if_left_empty(*([output] if output else [])):
+        if output is not None:
+            results_folder(output, scenario, command="montecarlo")  # before the work
+        if args.fork:
+            from ..analysis.forks import check_fork, run_fork
+            check_fork(scenario)  # before the work
+        with progress(args.paths * (2 if args.fork else 1), "montecarlo" + (" and its forks" if args.fork else ""),
+                      "path", quiet=args.json) as advance:
+            # the per-point second moments are the costliest statistic: kept only for the figure of |e| over time
+            mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
+                                 chunk=args.chunk, second_moments=output is not None, progress=advance,
+                                 notify=_note(args.json))
+            fork = run_fork(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic, chunk=args.chunk,
+                            design=mc.design, progress=advance, notify=_note(args.json)) if args.fork else None
+        summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic, fork=fork)
+        if output is not None:
+            from ..analysis.band import error_band
+            band = error_band(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic, design=mc.design,
+                              mc=mc)
+            summary = write_montecarlo_results(output, scenario, summary, band, plots=not args.no_plots)
     if args.json:
         print_json(summary)
         return 0
     scheme, mean, rms = summary["scheme"], summary["stage_mean_e"], summary["stage_rms_e"]
+    e = scenario.unit("e")
     print(f"{scenario.name}: {args.paths} paths, seed {scenario.seed}, {scheme}")
-    print("stage   mean |e| ± se            RMS |e| ± se")
+    print(f"stage   {in_unit('mean |e|', e and f'[{e}]')} ± se            {in_unit('RMS |e|', e and f'[{e}]')} ± se")
     for stage in range(3):
         print(f"  {stage + 1}     {mean[stage]:.6g} ± {summary['stage_mean_e_se'][stage]:.2g}      "
               f"{rms[stage]:.6g} ± {summary['stage_rms_e_se'][stage]:.2g}")
@@ -107,14 +125,21 @@ def _montecarlo(args) -> int:
         a = mc.adaptation
         print(f"adaptation: per path {a['alarms']:.3g} alarms, {a['redesigns']:.3g} re-designs, {a['refused']:.3g} "
               f"refused; {a['paths_with_alarm']:.1%} of the paths raised an alarm")
-    print(f"E|x(Tf)|²: {summary['E_x_Tf_squared_mc']:.6g} ± {summary['E_x_Tf_squared_mc_se']:.2g} (Monte Carlo), "
-          f"{fmt(summary['E_x_Tf_squared_scheme'])} ({scheme}, exact), {fmt(summary['E_x_Tf_squared_exact'])} "
-          f"(continuous time)")
+    square = summary["units"]["E_x_Tf_squared"]
+    print(f"{in_unit('E|x(Tf)|²', square and f'[{square}]')}: {summary['E_x_Tf_squared_mc']:.6g} ± "
+          f"{summary['E_x_Tf_squared_mc_se']:.2g} (Monte Carlo), {fmt(summary['E_x_Tf_squared_scheme'])} ({scheme}, "
+          f"exact), {fmt(summary['E_x_Tf_squared_exact'])} (continuous time)")
+    if mixed_units_note(scenario):
+        print(f"  {mixed_units_note(scenario)}")
     weak = summary["weak_error"]
     if weak:
         print(f"  the Monte Carlo estimates its scheme's moments; their distance to the continuous-time loop is the "
               f"weak error, not sampling error\n  (weak error of E|x(Tf)|²: {weak['E_x_Tf_squared']:.3g}, of RMS |e| "
               f"by stage: {', '.join(f'{value:.3g}' for value in weak['stage_rms_e'])})")
+    if summary["fork"] is not None:
+        print(format_fork(summary["fork"], scenario))
+    for name, path in summary.get("files", {}).items():
+        print(f"  {name:18s} {path}")
     return 0
 
 
@@ -373,6 +398,12 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--scheme", choices=SCHEME.values, help="SDE scheme (default: the scenario's)")
     montecarlo.add_argument("--antithetic", action="store_true", help="antithetic Brownian pairs")
     montecarlo.add_argument("--chunk", type=int, default=2000, help="paths per chunk (bounds the memory)")
+    montecarlo.add_argument("--fork", action="store_true",
+                            help="also run, on the same paths, staying in stage 2 after T1, staying in stage 1 after "
+                                 "tN and the oracle designed from the true Ar: paired differences with 95 %% "
+                                 "intervals, beside the exact moments (see docs/stages.md)")
+    montecarlo.add_argument("-o", "--output", help="write summary.json, the per-stage CSV and figures into this folder")
+    montecarlo.add_argument("--no-plots", action="store_true", help="with -o: skip the PNG figures")
     _add_adapt_option(montecarlo)
     montecarlo.add_argument("--json", action="store_true", help="print one JSON object")
     montecarlo.set_defaults(handler=_montecarlo)

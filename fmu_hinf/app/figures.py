@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..analysis.performance import Z95
 from ..core.errors import InputError
 from ..core.scenario import Scenario
 from ..core.signals import SIGNALS
@@ -185,7 +186,158 @@ def write_figures(folder, result: Cosimulation, scenario: Scenario, *, error_sca
     if result.stay is not None and result.fork is not None:
         files["fork"] = _fork_figure(plt, folder / "fork.png", tr, _one_path(result.stay), scenario, title,
                                      result.fork)
+    files["certificates"] = _certificate_figure(plt, folder / "certificates.png", result.controller, title)
     return files
+
+
+def _certificate_figure(plt, path: Path, controller: dict, title: str) -> str:
+    """The design's certificates as the controller reported them: the largest eigenvalues of H1(P2) and H2(P3),
+    which must not be above 0, and the smallest of M(P) = ρ²I − B̃2'PB̃2, which must be above 0."""
+    figure, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    panels = ((axes[0], ("cert2_max_eig", "cert3_max_eig"), ("λmax H1(P2)\n(Theorem 2)", "λmax H2(P3)\n(Theorem 3)"),
+               "largest eigenvalue of H (must be ≤ 0)"),
+              (axes[1], ("cert2_min_eig_M", "cert3_min_eig_M"), ("λmin M(P2)", "λmin M(P3)"),
+               "smallest eigenvalue of M(P) = ρ²I − B̃2'PB̃2 (must be > 0)"))
+    for axis, keys, names, heading in panels:
+        values = [float(controller[key]) for key in keys]
+        good = [value <= 0 for value in values] if "max" in keys[0] else [value > 0 for value in values]
+        axis.bar(names, values, color=["tab:green" if ok else "tab:red" for ok in good], width=0.5)
+        axis.axhline(0.0, color="k", linewidth=1)
+        for x, value in enumerate(values):
+            axis.annotate(f"{value:.3g}", (x, value), xytext=(0, 4 if value >= 0 else -12), textcoords="offset points",
+                          ha="center", fontsize="small")
+        axis.margins(y=0.25)
+        axis.set(title=heading)
+        axis.title.set_fontsize("medium")
+    figure.suptitle(f"certificates of the design at tN (ρ of K3: {float(controller['rho_K3']):.6g}) — {title}")
+    return _save(figure, path)
+
+
+def _schedule(t, stage, scenario: Scenario):
+    """What :func:`_time_axis` reads, for a Monte Carlo run: the grid, its stages and the reference's changes."""
+    return SimpleNamespace(t=np.asarray(t), stage=np.asarray(stage), marks=tuple((c.time, "change")
+                                                                              for c in scenario.changes))
+
+
+def write_montecarlo_figures(folder, scenario: Scenario, summary: dict, band: dict) -> dict:
+    """A Monte Carlo run's PNGs: both sides of (★) per stage, the band of |e| over time and, with a fork, the
+    fork's comparison. Returns ``{figure: path}``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    folder = Path(folder)
+    title = f"{scenario.name} ({summary['paths']:,} paths, seed {summary['seed']}, {summary['scheme']})"
+    files = {"star": _star_figure(plt, folder / "star.png", summary, title),
+             "band": _band_figure(plt, folder / "error_band.png", scenario, summary, band, title)}
+    if summary["fork"] is not None:
+        files["fork"] = _fork_paths_figure(plt, folder / "fork.png", scenario, summary["fork"], title)
+    return files
+
+
+def _star_figure(plt, path: Path, summary: dict, title: str) -> str:
+    """(★) on stages 2 and 3: the Monte Carlo's sides with 95 % intervals beside the exact moments' (of the scheme
+    the Monte Carlo runs, of the continuous-time loop, and of the theorem's setting)."""
+    figure, axes = plt.subplots(1, len(summary["star_stages"]), figsize=(11, 4), squeeze=False)
+    sources = (("scheme", "s", "tab:blue", f"{summary['scheme']} scheme, exact moments"),
+               ("exact", "D", "tab:orange", "continuous-time loop, exact moments"),
+               ("theorem", "^", "0.45", "theorem's setting (Âr, feedback on x̃(t))"))
+    for index, (stage, axis) in enumerate(zip(summary["star_stages"], axes[0])):
+        for position, side in enumerate(("lhs", "rhs")):
+            value, se = summary[f"star_{side}_mc"][index], summary[f"star_{side}_mc_se"][index]
+            axis.errorbar([position - 0.15], [value], yerr=[Z95 * se], fmt="o", color="k", capsize=4,
+                          label="Monte Carlo, 95 % interval" if position == 0 else None)
+            for offset, (key, marker, colour, name) in enumerate(sources, start=1):
+                exact = summary[f"star_{side}_{key}"][index]
+                if exact is not None:
+                    axis.plot([position - 0.15 + 0.1 * offset], [exact], marker, color=colour,
+                              label=name if position == 0 else None)
+        axis.set_xticks([0, 1], ["left side\nE∫(e'Qe [+ u'Ru]) dt", "right side\nE[x̃'Px̃] + ρ²E∫|v|² dt"])
+        axis.set_xlim(-0.6, 1.6)
+        axis.set_ylim(bottom=0)
+        axis.set(title=f"(★) on stage {stage}", ylabel="s × [e'Qe + u'Ru]")
+    _legend(axes[0, -1])
+    figure.suptitle(f"both sides of (★) — {title}")
+    return _save(figure, path)
+
+
+def _band_figure(plt, path: Path, scenario: Scenario, summary: dict, band: dict, title: str) -> str:
+    """|e| over time: the quantiles and the mean across the first paths, the RMS across all of them."""
+    from ..dynamics.controller import stage_schedule
+    t = band["t"]
+    schedule = _schedule(t, stage_schedule(t, scenario.tN, scenario.T1), scenario)
+    q = band["quantiles"]
+    low, high = min(q), max(q)
+    inner = sorted(q)[1], sorted(q)[-2]
+    # linear above, logarithmic below: the later stages' errors are a small fraction of stage 1's
+    figure, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    for axis, scale in zip(axes, ("linear", "log")):
+        _time_axis(axis, schedule, scenario)
+        floor = (lambda values: np.maximum(values, 1e-300)) if scale == "log" else (lambda values: values)
+        axis.fill_between(t, floor(q[low]), floor(q[high]), color="tab:blue", alpha=0.18, linewidth=0,
+                          label=f"{low:.0%}–{high:.0%} of the first {band['paths']:,} paths")
+        axis.fill_between(t, floor(q[inner[0]]), floor(q[inner[1]]), color="tab:blue", alpha=0.35, linewidth=0,
+                          label=f"{inner[0]:.0%}–{inner[1]:.0%}")
+        if 0.5 in q:
+            axis.plot(t, q[0.5], color="tab:blue", linewidth=1, label="median")
+        axis.plot(t, band["mean"], color="k", linewidth=1, label="mean |e|")
+        if band["rms_all"] is not None:
+            axis.plot(t, band["rms_all"], "--", color="tab:red", linewidth=1.2,
+                      label=f"RMS |e| over all {summary['paths']:,} paths")
+        axis.set_yscale(scale)
+        if scale == "linear":
+            axis.set_ylim(bottom=0)
+            axis.set_xlabel("")
+        else:
+            # no lower than four decades below the largest |e|: a path that passes through e = 0 would stretch it
+            axis.set_ylim(bottom=max(float(np.min(q[low][q[low] > 0], initial=np.inf)), 1e-4 * float(q[high].max())) / 2)
+        axis.set(ylabel=label("|e|", scenario, "e") + (" (log)" if scale == "log" else ""))
+    axes[0].set_title(f"|e| across paths — {title}")
+    _legend(axes[0])
+    return _save(figure, path)
+
+
+def _fork_paths_figure(plt, path: Path, scenario: Scenario, fork: dict, title: str) -> str:
+    """Per stage window, each alternative's RMS |e| with its 95 % interval (and the exact moments'); below, each
+    comparison's ratio with its paired and its unpaired 95 % interval."""
+    figure = plt.figure(figsize=(13, 8))
+    grid = figure.add_gridspec(2, 3, height_ratios=(1, 1.1))
+    names = list(fork["alternatives"])
+    for w in range(3):
+        axis = figure.add_subplot(grid[0, w])
+        for k, name in enumerate(names):
+            entry = fork["alternatives"][name]
+            axis.bar(k, entry["rms_e"][w], yerr=Z95 * entry["rms_e_se"][w], color=_colour(k), capsize=3,
+                     label=entry["label"] if w == 2 else None)
+            if entry["rms_e_scheme"] is not None:
+                axis.plot(k, entry["rms_e_scheme"][w], "_", color="k", markersize=14, markeredgewidth=2,
+                          label="exact moments (scheme)" if w == 2 and k == 0 else None)
+        start, end = fork["windows"][w]
+        axis.set_xticks(range(len(names)), names, rotation=30, fontsize="small")
+        axis.set(title=f"stage window {w + 1}: [{start:g}, {end:g}] s", ylabel=label("RMS |e|", scenario, "e"))
+        if w == 2:
+            _legend(axis)
+    axis = figure.add_subplot(grid[1, :])
+    rows = fork["comparisons"]
+    for y, row in enumerate(rows):
+        ratio, se = row["ratio"], row["ratio_se"]
+        # the unpaired interval of the ratio, from the difference's: what two independent runs would give
+        unpaired = se * row["difference_se_unpaired"] / row["difference_se"] if row["difference_se"] > 0 else 0.0
+        axis.errorbar([ratio], [y], xerr=[Z95 * unpaired], fmt="none", ecolor="0.7", elinewidth=6,
+                      label="unpaired 95 % interval (independent noise)" if y == 0 else None)
+        axis.errorbar([ratio], [y], xerr=[Z95 * se], fmt="o", color="k", capsize=4,
+                      label="paired 95 % interval (the same noise)" if y == 0 else None)
+        if row.get("ratio_scheme") is not None:
+            axis.plot([row["ratio_scheme"]], [y], "|", color="tab:blue", markersize=14, markeredgewidth=2,
+                      label="exact moments (scheme)" if y == 0 else None)
+    axis.axvline(1.0, color="tab:red", linewidth=1)
+    axis.set_yticks(range(len(rows)), [f"{row['first']} / {row['second']}, window {row['window']}" for row in rows],
+                    fontsize="small")
+    axis.invert_yaxis()
+    axis.set(xlabel="ratio of RMS |e| (below 1: the hybrid is better)",
+             title="the hybrid against each alternative, on the same paths")
+    _legend(axis)
+    figure.suptitle(f"paired forks — {title}")
+    return _save(figure, path)
 
 
 def _error_figure(plt, path: Path, tr, scenario: Scenario, title: str, scale: str, result: Cosimulation) -> str:
