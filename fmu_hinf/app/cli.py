@@ -42,7 +42,7 @@ def _design(args) -> int:
     if args.json:
         print_json({"scenario": scenario.name, **design.to_dict()})
     else:
-        print(format_design(design, f"{scenario.name}: {scenario.title}"))
+        print(format_design(design, f"{scenario.name}: {scenario.title}", scenario))
     return 0
 
 
@@ -175,21 +175,28 @@ def _run(args) -> int:
     if args.json:
         print_json(data)
         return 0
+    from .reports import in_unit, mixed_units_note
     rms = data["stage_rms_e"]
     fork = data["fork"]
+    e = scenario.unit("e")
     print(f"{scenario.name}: {scenario.title}")
     print(f"  {data['fmus']} FMUs, seed {data['seed']}, {data['ordering']}, "
           f"exogenous inputs from the {data['exogenous']}, "
           f"{data['steps']} steps in {data['wall_time']:.2f} s ({data['steps_per_second']:.0f} steps/s)")
     print("  stage switches: " + ", ".join(f"t = {s['time']:g} → {s['stage']}" for s in data["switches"]))
-    print(f"  RMS |e| by stage: {rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}")
+    print(f"  RMS |e| by stage: {in_unit(f'{rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}', e)}")
+    if mixed_units_note(scenario):
+        print(f"    {mixed_units_note(scenario)}")
     if data["ordering"] == "jacobi":
         print("    (jacobi: the controller answers the previous point's inputs, so each stage and its RMS start\n"
               "     one step after the schedule; the fork below uses the schedule's [T1, Tf], hence its stage-3 RMS)")
     print(f"  Ar_hat = {np.round(np.array(data['Ar_hat']), 4).tolist()}")
     print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
-    print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
-          f" staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} (ratio {fork['ratio_rms']:.3f})")
+    switched, stayed = (in_unit(f"{fork[key]['rms_e']:.5g}", e) for key in ("stage3", "stay_in_stage2"))
+    print(f"  fork at T1 = {fork['T1']:g} s (same noise): RMS |e| on [T1, Tf] with stage 3 {switched}, staying in "
+          f"stage 2 {stayed} (ratio {fork['ratio_rms']:.3f})")
+    for note in data["notes"]:
+        print(f"  note: {note}")
     if "adaptation" in data:
         adaptation = data["adaptation"]
         for entry in adaptation["log"]:

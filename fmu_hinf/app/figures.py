@@ -207,6 +207,8 @@ def _certificate_figure(plt, path: Path, controller: dict, title: str) -> str:
             axis.annotate(f"{value:.3g}", (x, value), xytext=(0, 4 if value >= 0 else -12), textcoords="offset points",
                           ha="center", fontsize="small")
         axis.margins(y=0.25)
+        bottom, top = axis.get_ylim()
+        axis.set_ylim(min(bottom, -0.1 * top), max(top, -0.1 * bottom))  # 0 inside the axes, whatever the signs
         axis.set(title=heading)
         axis.title.set_fontsize("medium")
     figure.suptitle(f"certificates of the design at tN (ρ of K3: {float(controller['rho_K3']):.6g}) — {title}")

@@ -17,8 +17,9 @@ from ..synthesis.pipeline import Design
 from .figures import write_figures
 
 
-def format_design(design: Design, title: str = "") -> str:
-    """A readable table of a design: estimate, diagnostics, gains, ρ and certificate margins."""
+def format_design(design: Design, title: str = "", scenario: Scenario | None = None) -> str:
+    """A readable table of a design: estimate, diagnostics, gains, ρ and certificate margins (and the units of
+    Âr and the gains, from the ``scenario``'s units)."""
     fmt = lambda matrix: np.array2string(np.asarray(matrix), precision=4, suppress_small=True,  # noqa: E731
                                          max_line_width=100)
     est, s3 = design.estimate, design.stage3
@@ -41,6 +42,9 @@ def format_design(design: Design, title: str = "") -> str:
         f"  {s3.note}",
         "time: " + ", ".join(f"{part} {seconds * 1e3:.0f} ms" for part, seconds in design.seconds.items()),
     ]
+    units = None if scenario is None else gain_units(scenario)
+    if units:
+        lines.append(units)
     return "\n".join(lines)
 
 
