@@ -169,3 +169,39 @@ def test_cli_sweep_writes_table_and_plots(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "fmu_hinf", "sweep", "example1", "--grid", "gamma=1"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "grid" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_samples_stage2_length_and_noise_become_scenario_fields(scenarios):
+    scenario = scenarios["example1"]
+    task = task_scenario(scenario, {"samples": 5, "stage2_length": 0.5, "noise": 0.0}, 2)
+    assert task.times.tolist() == pytest.approx([0.0, 0.25, 0.5, 0.75, 1.0]) and task.tN == scenario.tN
+    assert task.Xr[:, -1] == pytest.approx(scenario.Xr[:, -1]) and task.T1 == pytest.approx(1.5)
+    assert not task.plant.A1.any() and not task.plant.B2.any() and (task.plant.A == scenario.plant.A).all()
+    # tN first, then the samples of what is left: T1 − tN follows the new tN
+    shorter = task_scenario(scenario, {"tN": 0.5, "samples": 6, "stage2_length": 1.0}, 2)
+    assert shorter.times.tolist() == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4, 0.5]) and shorter.T1 == pytest.approx(1.5)
+    for parameters, reason in (({"samples": 4}, r"choose from \[21, 11, 6, 5, 3, 2\]"),
+                               ({"stage2_length": 1.0, "T1": 4.0}, "not both"), ({"noise": -1.0}, "at least 0")):
+        with pytest.raises(InputError, match=reason):
+            task_scenario(scenario, parameters, 2)
+
+
+def test_a_fork_sweep_adds_the_paired_ratios_and_resumes_only_its_own_table(scenarios, tmp_path):
+    from fmu_hinf.app.sweep import FORK_MEASURES, read_table, table_columns
+    grid = {"theorem3": ["min-norm", "effort"]}
+    table = tmp_path / "sweep.csv"
+    rows = run_sweep(scenarios["example1"], grid, 1, scheduler="serial", fork=300, table=table)
+    minimum, effort = rows
+    # on Example 1 the open loop attains ρ in stage 3: min-norm's K3 = 0 loses to staying in stage 2, effort's wins
+    assert minimum["k3_norm"] == 0 and minimum["T1_3_ratio"] - 3 * minimum["T1_3_ratio_se"] > 1
+    assert effort["k3_norm"] > 0.4 and effort["T1_3_ratio"] + 3 * effort["T1_3_ratio_se"] < 1
+    assert effort["T1_3_p"] == 1.0 and minimum["T1_3_p"] == 0.0
+    assert all(name in rows[0] for name in FORK_MEASURES)
+    read = read_table(table, grid, 300)  # every number back to the last bit, typed
+    assert list(read[0]) == table_columns(grid, 300) and without_timings(read) == without_timings(rows)
+    with pytest.raises(InputError) as error:  # a table without the fork columns is another sweep's
+        run_sweep(scenarios["example1"], grid, 1, scheduler="serial", table=table, resume=True)
+    assert error.value.field == "resume"
+    with pytest.raises(InputError) as error:
+        run_sweep(scenarios["example1"], grid, 1, scheduler="serial", backend="cosim", fork=300)
+    assert error.value.field == "fork"

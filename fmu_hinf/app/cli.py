@@ -265,7 +265,7 @@ def _sweep(args) -> int:
             results_folder(output, scenario)  # before the work
             rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
                              workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
-                             table=table, resume=args.resume, progress=advance)
+                             table=table, resume=args.resume, progress=advance, fork=args.fork)
     except KeyboardInterrupt as exc:
         signum = exc.signum if isinstance(exc, interrupts.Interrupted) else signal.SIGINT
         raise interrupts.Interrupted(signum, f"the finished tasks are in {table}, --resume runs the others") from None
@@ -286,6 +286,9 @@ def _sweep(args) -> int:
         rms = " | ".join(f"{value:.4g}" for value in point["mean_rms_e"])
         line = "".join(f"{point['parameters'][name]!s:>10}" for name in names)
         print(f"  {line}  {point['feasible']:>3}/{point['tasks']:<4}  {rms if point['feasible'] else point['reason']}")
+    if args.fork:
+        from .reports import format_sweep_forks
+        print(format_sweep_forks(summary, names, args.fork))
     print(f"  table      {table}")
     for path in plots:
         print(f"  figure     {path}")
@@ -380,7 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = commands.add_parser("sweep", help="grid × seeds on dask.distributed: one table row per task, plots")
     sweep.add_argument("scenario", help="built-in name or a TOML file")
     sweep.add_argument("--grid", action="append", metavar="NAME=V1,V2,…",
-                       help="a swept field (repeatable): rho, T1, tN, h, discount, margin, estimator, method, theorem3")
+                       help="a swept field (repeatable): rho, T1, tN, samples (kept of those up to tN), "
+                            "stage2_length (T1 − tN), noise (a factor on A1 and B2), h, discount, margin, estimator, "
+                            "method, theorem3")
     sweep.add_argument("--seeds", type=int, default=1, help="seeds per grid point, from the scenario's seed on")
     sweep.add_argument("--backend", choices=("engine", "cosim"), default="engine",
                        help="engine: the numpy engine; cosim: the four FMUs through the fmpy master")
@@ -391,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="LocalCluster worker processes (default: the number of cores)")
     sweep.add_argument("-o", "--output", help="results folder (default: results/sweep-SCENARIO)")
     sweep.add_argument("--fmus", default="fmu-build/sweep", help="where the driver builds the FMU sets (cosim)")
+    sweep.add_argument("--fork", type=int, default=0, metavar="PATHS",
+                       help="each task also runs the paired forks over PATHS paths of its seed (engine backend): "
+                            "their ratios and intervals join the table (see docs/stages.md)")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the rows the table already holds for this sweep and run only the other tasks")
     _add_variant_options(sweep)

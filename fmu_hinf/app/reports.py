@@ -317,3 +317,28 @@ def fork_note(fork: dict, K3_is_zero: bool) -> str | None:
         why = ("; K3 = 0: the open loop already attains ρ in stage 3, so the min-norm design applies no control "
                "there (`--theorem3 effort`, or design.theorem3 = \"effort\", designs a gain)")
     return where + why + "; see docs/stages.md"
+
+
+def format_sweep_forks(points: list[dict], names: list[str], paths: int) -> str:
+    """The fork measures of a sweep's grid points as text: per point ‖K3‖ and, per comparison, the RMS ratio (the
+    hybrid over the alternative) with its 95 % interval and the fraction of paths the hybrid is better on."""
+    from ..analysis.performance import Z95
+    from .sweep import FORK_COMPARISONS, FORK_TITLES
+    lines = [f"  paired forks over {paths:,} paths per task: RMS ratio [95 %] and P(hybrid better)",
+             "  " + "".join(f"{name:>10}" for name in names) + f"  {'‖K3‖':>8}"
+             + "".join(f"  {FORK_TITLES[f'{n}_{w}'] + f' ({w})':>30}" for n, w in FORK_COMPARISONS)]
+    for point in points:
+        fork = point.get("fork")
+        cells = []
+        for name, window in FORK_COMPARISONS:
+            entry = None if fork is None else fork[f"{name}_{window}"]
+            if entry is None or not np.isfinite(entry["ratio"]):
+                cells.append(f"{'—':>30}")
+                continue
+            half = Z95 * entry["ratio_se"]
+            cells.append(f"{entry['ratio']:.4f} [{entry['ratio'] - half:.4f}, {entry['ratio'] + half:.4f}] "
+                         f"{entry['p']:.2f}".rjust(30))
+        norm = "—" if fork is None or not np.isfinite(fork["k3_norm"]) else f"{fork['k3_norm']:.4g}"
+        lines.append("  " + "".join(f"{point['parameters'][name]!s:>10}" for name in names) + f"  {norm:>8}"
+                     + "".join(f"  {cell}" for cell in cells))
+    return "\n".join(lines)

@@ -15,6 +15,7 @@ is handed the grid point's gains instead of repeating the synthesis.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -34,19 +35,38 @@ from ..core.errors import FmuHinfError, InputError
 from ..core.jsonsafe import json_safe
 from ..core.scenario import Scenario
 from ..core.threads import single_threaded
+from ..core.validation import as_count
 from ..fmu.interface import BuiltFmus
 from .scenario_files import scenario_from_dict, scenario_to_dict
 
-PARAMETERS = {"rho": float, "T1": float, "tN": float, "h": float, "discount": float, "margin": float,
-              "estimator": str, "method": str, "theorem3": str}
-"""What a grid may vary, with its type."""
+PARAMETERS = {"rho": float, "T1": float, "tN": float, "samples": int, "stage2_length": float, "noise": float,
+              "h": float, "discount": float, "margin": float, "estimator": str, "method": str, "theorem3": str}
+"""What a grid may vary, with its type. ``tN`` ends the observation earlier (fewer samples, an earlier tN);
+``samples`` keeps that many of the samples up to tN, evenly spaced, first and last included (tN stays);
+``stage2_length`` is T1 − tN; ``noise`` multiplies the plant's diffusion, A1 and B2 (1: the scenario's)."""
 BACKENDS = ("engine", "cosim")
 MEASURES = ("rms_e_1", "rms_e_2", "rms_e_3", "star_lhs_2", "star_rhs_2", "star_lhs_3", "star_rhs_3")
 """Per task: RMS |e| on each stage, and the left and right sides of (★) on stages 2 and 3 along the path."""
+FORK_COMPARISONS = (("T1", 3), ("tN", 2), ("learning", 3), ("oracle", 3))
+"""With ``fork``: the comparisons (:data:`~fmu_hinf.analysis.forks.COMPARISONS`, by name and window) a row holds."""
+FORK_TITLES = {"T1_3": "stage 3 / stay in stage 2", "tN_2": "stage 2 / stay in stage 1",
+               "learning_3": "learnt Âr / true Ar", "oracle_3": "hybrid / oracle"}
+"""How tables and figures name the ratios of :data:`FORK_COMPARISONS` (the hybrid's RMS |e| over the other's)."""
+FORK_MEASURES = tuple(f"{name}_{window}_{stat}" for name, window in FORK_COMPARISONS
+                      for stat in ("ratio", "ratio_se", "p")) + ("k3_norm",)
+"""With ``fork``, per task: each comparison's RMS ratio (the hybrid over the alternative) and its paired standard
+error over the task's paths, the fraction of them on which the hybrid is better, and ‖K3‖₂ of the design."""
 TIMING_COLUMNS = ("design_time", "wall_time")
 """Seconds: the grid point's design (shared by its seeds) and the task itself; the only columns that vary run to run."""
-RESULT_COLUMNS = ("feasible", "reason", *MEASURES, *TIMING_COLUMNS)
-"""The columns after a task's parameters and seed."""
+
+
+def result_columns(fork: int = 0) -> tuple:
+    """The columns after a task's parameters and seed: with a fork the :data:`FORK_MEASURES` join them."""
+    return ("feasible", "reason", *MEASURES, *(FORK_MEASURES if fork else ()), *TIMING_COLUMNS)
+
+
+RESULT_COLUMNS = result_columns()
+"""The columns after a task's parameters and seed (without a fork)."""
 
 
 @dataclass(frozen=True)
@@ -85,16 +105,50 @@ def expand(grid: dict, seeds: int, base_seed: int = 0) -> list[Task]:
             for index, (point, s) in enumerate(itertools.product(points, range(seeds)))]
 
 
+DERIVED = ("tN", "samples", "stage2_length", "noise")
+"""Swept fields that are not scenario fields of that name: :func:`task_scenario` turns them into some."""
+
+
 def task_scenario(scenario: Scenario, parameters: dict, seed: int) -> Scenario:
-    """The scenario of a task: tN truncates the observation (to the samples at or before it); the rest are
-    plain field changes, validated like any scenario."""
-    changes = {key: value for key, value in parameters.items() if key != "tN"}
+    """The scenario of a task: tN truncates the observation (to the samples at or before it), ``samples`` thins
+    it, ``stage2_length`` sets T1 after tN, ``noise`` scales A1 and B2 (see :data:`PARAMETERS`); the rest are
+    plain field changes, validated like any scenario.
+
+    Examples
+    --------
+    >>> from fmu_hinf import load_scenario
+    >>> task = task_scenario(load_scenario("example1"), {"samples": 6, "stage2_length": 1.0, "noise": 2.0}, 3)
+    >>> task.times.tolist(), task.T1, float(task.plant.A1[0, 0])
+    ([0.0, 0.2, 0.4, 0.6, 0.8, 1.0], 2.0, 0.32)
+    """
+    changes = {key: value for key, value in parameters.items() if key not in DERIVED}
+    times, Xr = scenario.times, scenario.Xr
     if "tN" in parameters:
         if parameters["tN"] > scenario.times[-1] + 1e-12:
             raise InputError("grid.tN", f"{parameters['tN']:g} is after the last observation sample "
                                         f"({scenario.times[-1]:g}); tN can only shorten the observation")
         keep = scenario.times <= parameters["tN"] + 1e-12
-        changes.update(times=scenario.times[keep], Xr=scenario.Xr[:, keep])
+        times, Xr = times[keep], Xr[:, keep]
+    if "samples" in parameters:
+        count, intervals = parameters["samples"], times.size - 1
+        allowed = [intervals // k + 1 for k in range(1, intervals + 1) if intervals % k == 0]
+        if count not in allowed:
+            raise InputError("grid.samples", f"{count} samples cannot be spread evenly over the {times.size} "
+                                             f"observed (first and last kept); choose from {allowed}")
+        keep = np.arange(0, times.size, intervals // (count - 1))
+        times, Xr = times[keep], Xr[:, keep]
+    if times.size != scenario.times.size:
+        changes.update(times=times, Xr=Xr)
+    if "stage2_length" in parameters:
+        if "T1" in parameters:
+            raise InputError("grid.stage2_length", "sets T1 = tN + stage2_length: sweep T1 or stage2_length, not both")
+        changes["T1"] = float(times[-1]) + parameters["stage2_length"]
+    if "noise" in parameters:
+        factor = parameters["noise"]
+        if not (np.isfinite(factor) and factor >= 0):
+            raise InputError("grid.noise", f"a factor on the plant's diffusion A1 and B2, at least 0; got {factor}")
+        changes["plant"] = dataclasses.replace(scenario.plant, A1=scenario.plant.A1 * factor,
+                                               B2=scenario.plant.B2 * factor)
     return scenario.replace(seed=seed, **changes)
 
 
@@ -104,12 +158,17 @@ def scenario_key(scenario: Scenario) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
+STRUCTURAL = ("tN", "samples", "noise")
+"""Swept fields that change what the FMUs are built with (the samples; the plant's diffusion)."""
+
+
 def fmu_structure(scenario: Scenario, parameters: dict) -> Scenario:
-    """The scenario the FMUs of a task are built from: only tN (the number of samples) changes them.
+    """The scenario the FMUs of a task are built from: only the :data:`STRUCTURAL` fields change them.
 
     Every other swept field, and the seed, is set on the FMUs when a task initialises them.
     """
-    return task_scenario(scenario, {key: value for key, value in parameters.items() if key == "tN"}, scenario.seed)
+    return task_scenario(scenario, {key: value for key, value in parameters.items() if key in STRUCTURAL},
+                         scenario.seed)
 
 
 def build_fmu_sets(scenario: Scenario, tasks: list[Task], folder, *, native: bool = False, fmi: int = 2) -> dict:
@@ -166,6 +225,21 @@ def _engine_row(scenario: Scenario, design) -> dict:
     from ..dynamics.controller import Gains
     run = simulate(scenario, 1, gains=Gains(design.K2, design.K3, design.P2, design.P3))
     return _path_statistics(scenario, run, design)
+
+
+def _fork_row(scenario: Scenario, design, paths: int) -> dict:
+    """The :data:`FORK_MEASURES` of a task: the paired forks over ``paths`` paths of its seed."""
+    from ..analysis.forks import COMPARISONS, run_fork
+    # one kernel thread: the workers of a sweep already share the cores
+    fork = run_fork(scenario, paths, design=design, threads=1)
+    row = {"k3_norm": float(np.linalg.norm(design.K3, 2))}
+    for name, window in FORK_COMPARISONS:
+        comparison = next(c for c in COMPARISONS if (c.name, c.window) == (name, window))
+        values = (fork.compare(comparison) if comparison in fork.comparisons
+                  else {"ratio": math.nan, "ratio_se": math.nan, "p_first_better": math.nan})
+        row.update({f"{name}_{window}_ratio": values["ratio"], f"{name}_{window}_ratio_se": values["ratio_se"],
+                    f"{name}_{window}_p": values["p_first_better"]})
+    return row
 
 
 def _path_statistics(scenario: Scenario, trajectory: Trajectory, design) -> dict:
@@ -231,8 +305,9 @@ def _cosim_row(scenario: Scenario, design, key: str, fmu_set: dict) -> dict:
 
 @single_threaded
 def run_task(task: Task, scenario_data: dict, design: tuple, backend: str = "engine",
-             fmu_sets: dict | None = None) -> dict:
-    """One row of the table, given its grid point's `design_point`. Failures are rows with the reason."""
+             fmu_sets: dict | None = None, fork: int = 0) -> dict:
+    """One row of the table, given its grid point's `design_point`. Failures are rows with the reason. With
+    ``fork`` paths the row also holds the :data:`FORK_MEASURES` of the paired forks over that many paths."""
     started = time.perf_counter()
     design, reason, design_time = design
     row = {"task": task.index, **task.parameters, "seed": task.seed}
@@ -246,10 +321,12 @@ def run_task(task: Task, scenario_data: dict, design: tuple, backend: str = "eng
         else:
             key = scenario_key(fmu_structure(base, task.parameters))
             values = _cosim_row(scenario, design, key, fmu_sets[key])
+        if fork:
+            values.update(_fork_row(scenario, design, fork))
         row.update(feasible=True, reason="", **values)
     except Exception as exc:  # noqa: BLE001 - a failed task is a result
         row.update(feasible=False, reason=str(exc) if isinstance(exc, _DesignFailed) else _reason(exc),
-                   **dict.fromkeys(MEASURES, math.nan))
+                   **dict.fromkeys(MEASURES + (FORK_MEASURES if fork else ()), math.nan))
     row["design_time"] = design_time
     row["wall_time"] = time.perf_counter() - started
     return row
@@ -308,7 +385,7 @@ class _DesignFailed(FmuHinfError):
 
 def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "engine", scheduler: str = "local",
               workers: int = 2, folder: str = "fmu-build/sweep", native: bool = False, fmi: int = 2,
-              table=None, resume: bool = False, progress=None) -> list[dict]:
+              table=None, resume: bool = False, progress=None, fork: int = 0) -> list[dict]:
     """Run every task of ``grid`` × ``seeds`` and return the rows in task order.
 
     Parameters
@@ -336,11 +413,14 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
         Keep the rows ``table`` already holds for tasks of this sweep and run only the others.
     progress : callable, optional
         Called with 1 after each finished task.
+    fork : int
+        With a number of paths, each task also runs the paired forks (:func:`~fmu_hinf.analysis.forks.run_fork`)
+        over that many paths of its seed, and its row holds their :data:`FORK_MEASURES` (engine backend only).
 
     Returns
     -------
     list of dict
-        One row per task, in task order; see `RESULT_COLUMNS`.
+        One row per task, in task order; see `result_columns`.
     """
     if backend not in BACKENDS:
         raise InputError("backend", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -349,6 +429,12 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
     if scheduler == "local" and workers < 1:
         raise InputError("workers", f"must be at least 1, got {workers}")
     _check_scheduler(scheduler)
+    if fork:
+        from ..analysis.forks import check_fork
+        if backend != "engine":
+            raise InputError("fork", "the paired forks run on the engine's executors: use --backend engine")
+        fork = as_count("fork", fork, minimum=2, why="a standard error needs two paths")
+        check_fork(scenario)
     tasks = expand(grid, seeds, scenario.seed)
     for task in tasks:  # a bad value is the user's error, not a row
         task_scenario(scenario, task.parameters, task.seed)
@@ -356,7 +442,7 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
     if backend == "cosim":
         from ..fmu.build import variant_name
         variant_name(native=native, fmi=fmi)  # a bad combination fails before any work
-    identity = sweep_identity(scenario, backend, native, fmi)
+    identity = sweep_identity(scenario, backend, native, fmi, fork)
     kept = []
     if resume and table is not None:  # the rows of the earlier run that are tasks of this sweep, renumbered
         index = {(point_key(task.parameters), task.seed): task for task in tasks}
@@ -386,7 +472,7 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
             fmu_sets = build()
             designs = {key: design_point(data, parameters) for key, parameters in points.items()}
             for task in tasks:
-                finished(run_task(task, data, designs[point_key(task.parameters)], backend, fmu_sets))
+                finished(run_task(task, data, designs[point_key(task.parameters)], backend, fmu_sets, fork))
         else:
             from distributed import as_completed
             cluster = local_cluster(workers) if scheduler == "local" else None
@@ -397,7 +483,7 @@ def run_sweep(scenario: Scenario, grid: dict, seeds: int, *, backend: str = "eng
                 designs = {key: client.submit(design_point, shared_data, parameters, pure=False)
                            for key, parameters in points.items()}
                 futures = [client.submit(run_task, task, shared_data, designs[point_key(task.parameters)],
-                                         backend, shared_sets, pure=False) for task in tasks]
+                                         backend, shared_sets, fork, pure=False) for task in tasks]
                 for future in as_completed(futures):
                     finished(future.result())
     finally:
@@ -419,8 +505,23 @@ def summarise(rows: list[dict], grid: dict) -> list[dict]:
         feasible = [row for row in group if row["feasible"]]
         mean = [float(np.mean([row[f"rms_e_{s}"] for row in feasible])) if feasible else math.nan for s in (1, 2, 3)]
         summary.append({"parameters": dict(zip(grid, key)), "tasks": len(group), "feasible": len(feasible),
-                        "mean_rms_e": mean, "reason": next((row["reason"] for row in group if row["reason"]), "")})
+                        "mean_rms_e": mean, "reason": next((row["reason"] for row in group if row["reason"]), ""),
+                        **({"fork": _fork_point(feasible)} if group and FORK_MEASURES[0] in group[0] else {})})
     return summary
+
+
+def _fork_point(rows: list[dict]) -> dict:
+    """The fork measures of one grid point over its feasible seeds: per comparison the mean ratio, its standard
+    error (the seeds' runs are independent: √(Σ se²)/k) and the mean fraction of paths the hybrid is better on."""
+    point = {"k3_norm": float(np.mean([row["k3_norm"] for row in rows])) if rows else math.nan}
+    for name, window in FORK_COMPARISONS:
+        prefix = f"{name}_{window}"
+        ratios = np.array([row[f"{prefix}_ratio"] for row in rows])
+        errors = np.array([row[f"{prefix}_ratio_se"] for row in rows])
+        point[prefix] = {"ratio": float(ratios.mean()) if rows else math.nan,
+                         "ratio_se": float(np.sqrt((errors ** 2).sum()) / len(rows)) if rows else math.nan,
+                         "p": float(np.mean([row[f"{prefix}_p"] for row in rows])) if rows else math.nan}
+    return point
 
 
 def _cell(value):
@@ -441,21 +542,21 @@ def write_table(rows: list[dict], path) -> Path:
     return path
 
 
-def table_columns(grid: dict) -> list[str]:
-    return ["task", *grid, "seed", *RESULT_COLUMNS]
+def table_columns(grid: dict, fork: int = 0) -> list[str]:
+    return ["task", *grid, "seed", *result_columns(fork)]
 
 
 _COLUMN_TYPES = {"task": int, "seed": int, "feasible": lambda text: text == "True", "reason": str,
-                 **{name: float for name in MEASURES + TIMING_COLUMNS}, **PARAMETERS}
+                 **{name: float for name in MEASURES + FORK_MEASURES + TIMING_COLUMNS}, **PARAMETERS}
 
 
-def read_table(path, grid: dict) -> list[dict]:
+def read_table(path, grid: dict, fork: int = 0) -> list[dict]:
     """The rows of a table written for this grid, typed as :func:`run_task` returns them."""
     with open(path, newline="", encoding="utf-8") as handle:
         reader = csv.DictReader(handle)
-        if reader.fieldnames != table_columns(grid):
+        if reader.fieldnames != table_columns(grid, fork):
             raise InputError("resume", f"{path} has the columns {reader.fieldnames}, not those of this grid "
-                                       f"({table_columns(grid)}); run without --resume")
+                                       f"({table_columns(grid, fork)}); run without --resume")
         return [{name: _COLUMN_TYPES[name](text) for name, text in row.items()} for row in reader]
 
 
@@ -467,7 +568,7 @@ class TableWriter:
     """
 
     def __init__(self, path, grid: dict, identity: dict, rows: list[dict] = ()):
-        self.path, self.columns = Path(path), table_columns(grid)
+        self.path, self.columns = Path(path), table_columns(grid, identity.get("fork", 0))
         self.path.with_suffix(".json").write_text(json.dumps(identity, sort_keys=True), encoding="utf-8")
         self.handle = open(self.path, "w", newline="", encoding="utf-8")
         self.writer = csv.DictWriter(self.handle, fieldnames=self.columns)
@@ -483,10 +584,11 @@ class TableWriter:
         self.handle.close()
 
 
-def sweep_identity(scenario: Scenario, backend: str, native: bool, fmi: int) -> dict:
+def sweep_identity(scenario: Scenario, backend: str, native: bool, fmi: int, fork: int = 0) -> dict:
     """What a sweep's rows depend on besides their own parameters and seed."""
     return {"scenario": scenario_key(scenario), "backend": backend,
-            "fmus": None if backend == "engine" else ("native", fmi) if native else "python"}
+            "fmus": None if backend == "engine" else ("native", fmi) if native else "python",
+            **({"fork": fork} if fork else {})}
 
 
 def finished_rows(path, grid: dict, identity: dict) -> list[dict]:
@@ -501,7 +603,7 @@ def finished_rows(path, grid: dict, identity: dict) -> list[dict]:
     if previous != identity:
         raise InputError("resume", f"{path} holds the rows of another sweep (another scenario, backend or FMUs); "
                                    f"run without --resume, or give another folder")
-    return read_table(path, grid)
+    return read_table(path, grid, identity.get("fork", 0))
 
 
 def _interval(sample: np.ndarray) -> tuple[float, float]:
@@ -526,11 +628,7 @@ def sweep_figure(rows: list[dict], grid: dict, name: str):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    values = grid[name]
-    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
-    position = {value: (float(value) if numeric else float(i)) for i, value in enumerate(values)}
-    others = [other for other in grid if other != name]
-    groups = sorted({tuple(row[other] for other in others) for row in rows}, key=str)
+    values, numeric, position, others, groups = _layout(rows, grid, name)
     figure, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True, squeeze=False)
     for stage, axis in zip((1, 2, 3), axes[0]):
         marked = False
@@ -562,21 +660,73 @@ def sweep_figure(rows: list[dict], grid: dict, name: str):
             axis.set_xticks([position[value] for value in values], [str(value) for value in values])
     axes[0, 0].set_ylabel("RMS |e| (mean, 95 % interval over seeds)")
     # feasibility is a property of the task, not of the stage: the first axes hold every label
+    return _finished(figure, axes, f"RMS |e| by stage against {name}")
+
+
+def _layout(rows: list[dict], grid: dict, name: str) -> tuple:
+    """What a figure against one swept parameter is laid out by: its values, whether they are numbers, their
+    positions on the axis, the other swept parameters and the combinations of theirs (a line each)."""
+    values = grid[name]
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+    position = {value: (float(value) if numeric else float(i)) for i, value in enumerate(values)}
+    others = [other for other in grid if other != name]
+    return values, numeric, position, others, sorted({tuple(row[other] for other in others) for row in rows}, key=str)
+
+
+def _finished(figure, axes, title: str):
+    """The legend of the first axes beside the figure (it holds every label), the title, the layout."""
     figure.legend(*axes[0, 0].get_legend_handles_labels(), fontsize="small", loc="upper left",
                   bbox_to_anchor=(1.0, 0.95))
-    figure.suptitle(f"RMS |e| by stage against {name}")
+    figure.suptitle(title)
     figure.tight_layout()
     return figure
 
 
+def sweep_fork_figure(rows: list[dict], grid: dict, name: str):
+    """The paired forks against one swept parameter: each :data:`FORK_COMPARISONS` entry's RMS ratio at every grid
+    point with its 95 % interval (over the tasks' paths and seeds), a line per combination of the other swept
+    parameters, and the ratio 1 (no difference) marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ..analysis.performance import Z95
+    values, numeric, position, others, groups = _layout(rows, grid, name)
+    figure, axes = plt.subplots(1, len(FORK_COMPARISONS), figsize=(4.2 * len(FORK_COMPARISONS), 4), squeeze=False)
+    for (comparison, window), axis in zip(FORK_COMPARISONS, axes[0]):
+        prefix = f"{comparison}_{window}"
+        for g, group in enumerate(groups):
+            xs, means, halves = [], [], []
+            for value in values:
+                at = [row for row in rows if row["feasible"] and row[name] == value
+                      and tuple(row[other] for other in others) == group]
+                point = _fork_point(at)[prefix] if at else None
+                if point is not None and np.isfinite(point["ratio"]):
+                    xs.append(position[value]), means.append(point["ratio"]), halves.append(Z95 * point["ratio_se"])
+            tag = ", ".join(f"{other} = {value}" for other, value in zip(others, group)) or "all seeds"
+            axis.errorbar(xs, means, yerr=halves, marker="o", capsize=3, color=plt.get_cmap("tab10")(g % 10),
+                          label=tag)
+        axis.axhline(1.0, color="tab:red", linewidth=1)
+        axis.set(xlabel=name, title=f"{FORK_TITLES[prefix]} (window {window})")
+        axis.title.set_fontsize("medium")
+        if not numeric:
+            axis.set_xticks([position[value] for value in values], [str(value) for value in values])
+    axes[0, 0].set_ylabel("ratio of RMS |e| (below 1: the hybrid is better)")
+    return _finished(figure, axes, f"paired forks against {name}")
+
+
 def write_plots(rows: list[dict], grid: dict, folder) -> list[str]:
-    """`sweep_figure` of every swept parameter, as ``sweep_NAME.png`` in ``folder``."""
+    """`sweep_figure` of every swept parameter, as ``sweep_NAME.png`` in ``folder`` (and, when the rows hold the
+    paired forks, `sweep_fork_figure` as ``sweep_fork_NAME.png``)."""
     import matplotlib.pyplot as plt
     files = []
+    forks = bool(rows) and FORK_MEASURES[0] in rows[0]
     for name in grid:
-        figure = sweep_figure(rows, grid, name)
-        path = Path(folder) / f"sweep_{name}.png"
-        figure.savefig(path, dpi=110, bbox_inches="tight")
-        plt.close(figure)
-        files.append(str(path))
+        for kind, draw in (("sweep", sweep_figure), ("sweep_fork", sweep_fork_figure if forks else None)):
+            if draw is None:
+                continue
+            figure = draw(rows, grid, name)
+            path = Path(folder) / f"{kind}_{name}.png"
+            figure.savefig(path, dpi=110, bbox_inches="tight")
+            plt.close(figure)
+            files.append(str(path))
     return files
