@@ -93,7 +93,7 @@ def drawn(monkeypatch, tmp_path):
 def test_every_time_plot_shades_the_stages_and_marks_tn_and_t1(cosimulation, scenarios, drawn, tmp_path):
     scenario = scenarios["example2"]
     figures.write_figures(tmp_path, cosimulation, scenario)
-    assert set(drawn) == {"control", "states", "error", "disturbances", "fork"}
+    assert set(drawn) == {"control", "states", "error", "disturbances", "fork", "certificates"}
     for name in ("control", "states", "error", "disturbances"):
         for axis in drawn[name].axes:
             marked = sorted(line.get_xdata()[0] for line in axis.lines if line.get_linestyle() == ":")
@@ -241,3 +241,16 @@ def test_sweep_plots_show_every_whisker_of_a_few_seeds_interval(tmp_path):
                 assert bottom <= segment[:, 1].min() and segment[:, 1].max() <= top
     import matplotlib.pyplot as plt
     plt.close(figure)
+
+
+def test_the_certificate_figure_shows_the_design_s_margins_against_zero(cosimulation, scenarios, drawn, tmp_path):
+    figures.write_figures(tmp_path, cosimulation, scenarios["example2"])
+    largest, smallest = drawn["certificates"].axes
+    heights = [[patch.get_height() for patch in axis.patches] for axis in (largest, smallest)]
+    controller = cosimulation.controller
+    assert heights == [pytest.approx([controller["cert2_max_eig"], controller["cert3_max_eig"]]),
+                       pytest.approx([controller["cert2_min_eig_M"], controller["cert3_min_eig_M"]])]
+    assert all(value < 0 for value in heights[0]) and all(value > 0 for value in heights[1])
+    for axis in (largest, smallest):  # 0 is drawn, inside the axes whatever the signs of the bars
+        low, high = axis.get_ylim()
+        assert low < 0 < high and any(list(line.get_ydata()) == [0, 0] for line in axis.lines)

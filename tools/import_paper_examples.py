@@ -36,10 +36,11 @@ CHOICES = {
 
 DESIGN = {"estimator": "difference", "method": "riccati", "theorem3": "effort"}
 WHY_EFFORT = (
-    "# design.theorem3 = \"effort\": on all three paper examples the open loop (K3 = 0) already\n"
-    "# attains the scenario's ρ for Theorem 3, so the default min-norm design returns K3 = 0 and stage 3\n"
-    "# would apply no control. The effort-weighted design (u'Ru added, ρ minimised over K3) gives a\n"
-    "# real error-feedback gain; `fmu-hinf design NAME --theorem3 min-norm` shows the default.\n"
+    "# design.theorem3 = \"effort\" (the default since docs/stages.md's study): on all three paper examples\n"
+    "# the open loop (K3 = 0) already attains the scenario's ρ for Theorem 3, so the min-norm design returns\n"
+    "# K3 = 0 and stage 3 would apply no control, which tracks worse than staying in stage 2. The\n"
+    "# effort-weighted design (u'Ru added, ρ minimised over K3) gives a real error-feedback gain;\n"
+    "# `fmu-hinf design NAME --theorem3 min-norm` shows the other.\n"
 )
 
 

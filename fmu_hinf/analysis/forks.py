@@ -472,5 +472,6 @@ def fork_summary(scenario: Scenario, fork: Fork, moments: dict | None = None) ->
             "executor": fork.executor, "windows": [list(window) for window in fork.windows],
             "durations": fork.durations.tolist(), "alternatives": alternatives, "missing": fork.missing,
             "comparisons": comparisons, "moments_note": moments.get("note"),
-            "K3_is_zero": bool(not np.any(fork.design.K3)), "theorem3": fork.design.stage3.objective,
+            "K3_is_zero": bool(not np.any(fork.design.K3)), "K3_norm": float(np.linalg.norm(fork.design.K3, 2)),
+            "theorem3": fork.design.stage3.objective,
             "rho_K3": fork.design.stage3.rho_K3, "rho_open_loop": fork.design.stage3.rho_open_loop}

@@ -9,6 +9,8 @@ Examples
 --------
 >>> SCHEME.code("em"), SCHEME.value(2), SCHEME.default
 (2, 'em', 'milstein')
+>>> THEOREM3.default, THEOREM3.code(THEOREM3.default)
+('effort', 2)
 >>> print(METHOD.legend())
 1 = riccati (Newton's method on the Riccati equation, no SDP solver), 2 = lmi (LMIs in cvxpy)
 """
@@ -35,16 +37,20 @@ class Choice:
         The allowed values; a value's FMI code is its 1-based position.
     meanings : tuple of str
         One phrase per value.
+    default_index : int
+        Which value is the default (the first unless said): codes stay the values' positions, so a default
+        can change without changing what an FMU's Integer means.
     """
 
     name: str
     field: str
     values: tuple
     meanings: tuple
+    default_index: int = 0
 
     @property
     def default(self) -> str:
-        return self.values[0]
+        return self.values[self.default_index]
 
     def code(self, value: str) -> int:
         """The FMI code of a value (checked)."""
@@ -75,7 +81,9 @@ ESTIMATOR = Choice("estimator", "design.estimator", ("difference", "logm"),
 METHOD = Choice("method", "design.method", ("riccati", "lmi"),
                 ("Newton's method on the Riccati equation, no SDP solver", "LMIs in cvxpy"))
 THEOREM3 = Choice("theorem3", "design.theorem3", ("min-norm", "effort"),
-                  ("smallest-norm K3 that attains rho", "u'Ru added, rho minimised over K3"))
+                  ("smallest-norm K3 that attains rho", "u'Ru added, rho minimised over K3"), default_index=1)
+"""The default is ``effort``: where the open loop already attains ρ in stage 3 — on all three of the paper's
+examples — the min-norm gain is K3 = 0, and stage 3 then tracks worse than staying in stage 2 (docs/stages.md)."""
 CHOICES = {choice.name: choice for choice in (SCHEME, ESTIMATOR, METHOD, THEOREM3)}
 """Every named choice, by its short name."""
 

@@ -3,11 +3,12 @@
 The problem as stated is ill-posed (SPEC §5): the attainable ρ tends to 0 as
 ‖K3‖ grows. Two well-posed designs are offered:
 
-``"min-norm"`` (default)
+``"min-norm"``
     ρ fixed (the scenario's ρ); the smallest-norm K3 whose H2 inequality holds.
     If the open loop (K3 = 0) already attains ρ, that is the answer, and the
-    result says so.
-``"effort"``
+    result says so — and stage 3 then applies no control, which tracks worse
+    than staying in stage 2 (docs/stages.md).
+``"effort"`` (default)
     u'Ru joins the stage-3 performance, so ``min ρ`` over K3 has a finite
     minimiser; K3 is that minimiser and the certificate is issued at the
     scenario's ρ. The minimum *value* is well determined, the minimiser is not:
@@ -344,7 +345,7 @@ def _lmi_start(system: AugmentedSystem, rho: float | None, effort: bool, margin:
                                 f"({exc})") from None
 
 
-def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str = "min-norm",
+def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str = THEOREM3.default,
                         method: str = "riccati", K2=None, margin: float = DEFAULT_MARGIN,
                         budget: int = BUDGET) -> Theorem3Design:
     """Design the stage-3 error-feedback gain K3 and certify it (Theorem 3).
