@@ -1,12 +1,12 @@
 """The study of docs/stages.md: what each stage buys, as Markdown tables from fmu-hinf's own commands.
 
     python tools/stage_study.py forks [--paths 20000] [--paths-changing 1000] [--only NAME …]
-    python tools/stage_study.py sweep SCENARIO --grid NAME=V1,V2 … [--fork 4000] [--scheduler local]
+    python tools/stage_study.py sweep SCENARIO … --grid NAME=V1,V2 … [--fork 4000] [--scheduler local]
 
 ``forks`` runs ``fmu-hinf montecarlo NAME --fork --paths N --json`` for each built-in scenario (the references that
 change, example4 and example5, on ``--paths-changing`` paths: the numpy engine runs them) and prints the tables
-of the forks; ``sweep`` runs ``fmu-hinf sweep SCENARIO --grid … --fork N --json`` (on Dask) and prints its grid
-points' forks. Each table is preceded by the commands that made it.
+of the forks; ``sweep`` runs ``fmu-hinf sweep SCENARIO --grid … --fork N --json`` (on Dask) for each scenario named and prints
+their grid points' forks in one table. Each table is preceded by the commands that made it.
 """
 
 from __future__ import annotations
@@ -89,26 +89,31 @@ def forks(args) -> None:
 
 
 def sweep(args) -> None:
+    tables = {}
     with tempfile.TemporaryDirectory() as folder:
-        arguments = ["sweep", args.scenario, *[item for spec in args.grid for item in ("--grid", spec)],
-                     "--fork", str(args.fork), "--scheduler", args.scheduler, "--no-plots", "--json", "-o", folder]
-        shown = [item for item in arguments if item not in ("--no-plots", "--json", "-o", folder)]
-        print(f"    fmu-hinf {' '.join(shown)}")
-        points = run_json(arguments)["points"]
-    names = list(points[0]["parameters"]) if points else []
+        for scenario in args.scenario:
+            arguments = ["sweep", scenario, *[item for spec in args.grid for item in ("--grid", spec)],
+                         "--fork", str(args.fork), "--scheduler", args.scheduler, "--no-plots", "--json", "-o", folder]
+            shown = [item for item in arguments if item not in ("--no-plots", "--json", "-o", folder)]
+            print(f"    fmu-hinf {' '.join(shown)}")
+            tables[scenario] = run_json(arguments)["points"]
+    several = len(tables) > 1
+    names = list(next(iter(tables.values()))[0]["parameters"])
     print()
-    print("| " + " | ".join(names) + " | ‖K3‖ | stage 3 / stay in stage 2 | P(stage 3 better) | "
-          "stage 2 / stay in stage 1 | learnt Âr / true Ar (stage 3) | hybrid / oracle (stage 3) |")
-    print("|" + "---|" * (len(names) + 6))
-    for point in points:
-        values = " | ".join(str(point["parameters"][name]) for name in names)
-        fork = point.get("fork")
-        if not point["feasible"] or fork is None:
-            print(f"| {values} | infeasible: {point['reason'].split(';')[0]} |" + " |" * 5)
-            continue
-        ratio = lambda key: (f"{fork[key]['ratio']:.5f} ± {Z95 * fork[key]['ratio_se']:.1g}")  # noqa: E731
-        print(f"| {values} | {fork['k3_norm']:.3g} | {ratio('T1_3')} | {fork['T1_3']['p']:.2f} | {ratio('tN_2')} | "
-              f"{ratio('learning_3')} | {ratio('oracle_3')} |")
+    print("| " + ("scenario | " if several else "") + " | ".join(names) + " | ‖K3‖ | stage 3 / stay in stage 2 | "
+          "P(stage 3 better) | stage 2 / stay in stage 1 | learnt Âr / true Ar (stage 3) | hybrid / oracle (stage 3) |")
+    print("|" + "---|" * (len(names) + 6 + several))
+    for scenario, points in tables.items():
+        label = f"{scenario.rsplit('/', 1)[-1].removesuffix('.toml')} | " if several else ""
+        for point in points:
+            values = label + " | ".join(str(point["parameters"][name]) for name in names)
+            fork = point.get("fork")
+            if not point["feasible"] or fork is None:
+                print(f"| {values} | infeasible: {point['reason'].split(';')[0]} |" + " |" * 5)
+                continue
+            ratio = lambda key: (f"{fork[key]['ratio']:.5f} ± {Z95 * fork[key]['ratio_se']:.1g}")  # noqa: E731
+            print(f"| {values} | {fork['k3_norm']:.3g} | {ratio('T1_3')} | {fork['T1_3']['p']:.2f} | "
+                  f"{ratio('tN_2')} | {ratio('learning_3')} | {ratio('oracle_3')} |")
 
 
 def main() -> None:
@@ -120,7 +125,7 @@ def main() -> None:
     one.add_argument("--only", nargs="+", choices=BUILT_IN)
     one.set_defaults(handler=forks)
     two = commands.add_parser("sweep", help="a sweep's forks")
-    two.add_argument("scenario")
+    two.add_argument("scenario", nargs="+")
     two.add_argument("--grid", action="append", required=True)
     two.add_argument("--fork", type=int, default=4000)
     two.add_argument("--scheduler", default="local")

@@ -266,7 +266,8 @@ def wilson_interval(p: float, count: int, z: float = Z95) -> list[float]:
     """
     centre = (p + z * z / (2 * count)) / (1 + z * z / count)
     half = z / (1 + z * z / count) * np.sqrt(p * (1 - p) / count + z * z / (4 * count * count))
-    return [float(max(0.0, centre - half)), float(min(1.0, centre + half))]
+    # at p = 0 or 1 the interval ends at p itself, where rounding would leave it a hair inside
+    return [float(min(p, max(0.0, centre - half))), float(max(p, min(1.0, centre + half)))]
 
 
 def _stage1_reference(scenario: Scenario, times: np.ndarray) -> np.ndarray:
