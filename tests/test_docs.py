@@ -20,7 +20,7 @@ def code_blocks(path: Path, language: str) -> list[str]:
 def test_the_documents_exist_and_the_readme_links_to_every_one():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     for name in ("theory", "scenario-files", "running", "fmu-reference", "native-fmus", "interoperability",
-                 "performance"):
+                 "performance", "stages"):
         assert (ROOT / "docs" / f"{name}.md").is_file(), name
     for path in DOCUMENTS[1:]:
         assert f"docs/{path.name}" in readme, path.name
@@ -136,3 +136,19 @@ def test_the_stage_error_table_of_the_performance_page_is_what_its_script_prints
     normalise = lambda pairs: [(float(a), float(b)) for a, b in pairs]  # noqa: E731
     assert {name: normalise(cells) for name, cells in documented.items()} == \
         {name: normalise(cells) for name, cells in printed.items()}
+
+
+@pytest.mark.slow
+def test_the_fork_tables_of_the_stage_study_are_what_their_command_prints():
+    # examples 1–3 (the compiled kernel, about half a minute); examples 4 and 5 come from the same command
+    import os
+    names = ("example1", "example2", "example3")
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "stage_study.py"), "forks", "--only", *names],
+                          capture_output=True, text=True, timeout=900, check=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    rows = lambda text: [line for line in text.splitlines() if line.startswith(tuple(f"| {n}" for n in names))]  # noqa: E731
+    page = (ROOT / "docs" / "stages.md").read_text(encoding="utf-8")
+    section = page[page.index("## 1. The five built-in scenarios"):page.index("## 2. ")]
+    assert "python tools/stage_study.py forks`" in section
+    printed = rows(done.stdout)
+    assert len(printed) == 3 * 3 + 3 * 3 + 3 and rows(section) == printed

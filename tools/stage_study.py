@@ -66,7 +66,7 @@ def forks(args) -> None:
     print("|---|---|---|---|---|---|---|")
     for name, fork in results.items():
         for row in fork["comparisons"]:
-            if (row["comparison"], row["window"]) not in (("T1", 3), ("tN", 2)):
+            if (row["comparison"], row["window"]) not in (("T1", 3), ("tN", 2), ("tN", 3)):
                 continue
             half = Z95 * row["ratio_se"]
             exact = ("—" if row["ratio_scheme"] is None
@@ -109,7 +109,8 @@ def sweep(args) -> None:
             values = label + " | ".join(str(point["parameters"][name]) for name in names)
             fork = point.get("fork")
             if not point["feasible"] or fork is None:
-                print(f"| {values} | infeasible: {point['reason'].split(';')[0]} |" + " |" * 5)
+                reason = point["reason"].split(" (")[0].removeprefix("InfeasibleRho: rho: ")
+                print(f"| {values} | {reason} |" + " |" * 5)
                 continue
             ratio = lambda key: (f"{fork[key]['ratio']:.5f} ± {Z95 * fork[key]['ratio_se']:.1g}")  # noqa: E731
             print(f"| {values} | {fork['k3_norm']:.3g} | {ratio('T1_3')} | {fork['T1_3']['p']:.2f} | "
