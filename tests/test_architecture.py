@@ -120,7 +120,7 @@ def test_the_quick_subset_holds_no_doctest_that_builds_fmus():
 
 def test_the_types_a_python_user_handles_are_exported_and_every_exception_is_under_the_root():
     for name in ("Plant", "MonteCarlo", "Moments", "Cosimulation", "BuiltFmus", "ClosedLoop", "InfeasibleRho",
-                 "SamplingWarning", "monte_carlo_summary"):
+                 "SamplingWarning", "monte_carlo_summary", "run_fork", "Fork"):
         assert name in fmu_hinf.__all__ and getattr(fmu_hinf, name) is not None, name
     from fmu_hinf.app.sweep import _DesignFailed
     from fmu_hinf.fmu.slave import Rejected
