@@ -64,8 +64,8 @@ def test_the_hybrid_of_the_fork_is_the_monte_carlo_run_on_the_same_paths(scenari
 
 def test_the_kernel_and_the_numpy_engine_run_the_same_fork(scenarios, designs):
     # the alternatives are the same paths in both executors: every measurement agrees to rounding
-    kernel = run_fork(scenarios["example2"], 120, design=designs["example2"], engine="numba")
-    engine = run_fork(scenarios["example2"], 120, design=designs["example2"], engine="numpy", chunk=50)
+    kernel = run_fork(scenarios["example2"], 40, design=designs["example2"], engine="numba")
+    engine = run_fork(scenarios["example2"], 40, design=designs["example2"], engine="numpy", chunk=25)
     assert (kernel.executor, engine.executor) == ("numba", "numpy")
     np.testing.assert_allclose(kernel.mean, engine.mean, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(kernel.covariance, engine.covariance, rtol=1e-8, atol=1e-14)

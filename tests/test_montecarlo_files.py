@@ -164,3 +164,32 @@ def test_run_on_the_two_state_case_prints_the_note_and_writes_the_fork_and_certi
     for name in ("fork", "certificates"):
         assert Path(summary["files"][name]).read_bytes()[:4] == b"\x89PNG"
     assert "RMS |e| by stage:" in done.stdout and "it has no one unit" in done.stdout  # x in m and m/s
+
+
+def test_the_figures_shade_the_stages_carry_units_and_keep_their_legends_off_the_data(metres, monkeypatch, tmp_path):
+    import matplotlib.pyplot as plt
+
+    from fmu_hinf.analysis.band import error_band
+    from fmu_hinf.analysis.comparison import monte_carlo_summary
+    from fmu_hinf.analysis.forks import run_fork
+    from fmu_hinf.app import figures
+    scenario = load_scenario(metres)
+    mc = run_monte_carlo(scenario, 100)
+    summary = monte_carlo_summary(scenario, mc, fork=run_fork(scenario, 100, design=mc.design))
+    kept = {}
+    monkeypatch.setattr(figures, "_save", lambda figure, path: kept.setdefault(path.stem, figure) and str(path))
+    figures.write_montecarlo_figures(tmp_path, scenario, summary, error_band(scenario, 100, design=mc.design, mc=mc))
+    assert set(kept) == {"star", "error_band", "fork"}
+    for axis in kept["error_band"].axes:  # linear above, logarithmic below, both over the schedule's stages
+        assert len(axis.patches) == 3 and axis.get_ylabel().startswith("|e| [m]") and axis.get_xlabel() in ("t [s]", "")
+    assert [axis.get_yscale() for axis in kept["error_band"].axes] == ["linear", "log"]
+    for name in ("star", "error_band", "fork"):
+        legends = [axis.get_legend() for axis in kept[name].axes if axis.get_legend() is not None]
+        assert legends and all(legend.get_bbox_to_anchor().x0 > axis.bbox.x1 - 1
+                               for legend, axis in zip(legends, [a for a in kept[name].axes if a.get_legend()])), name
+    window_axes = kept["fork"].axes[:3]
+    assert all(axis.get_ylabel() == "RMS |e| [m]" for axis in window_axes)
+    # each bar is an alternative's RMS on the window, its whisker the 95 % interval
+    hybrid = summary["fork"]["alternatives"]["hybrid"]["rms_e"]
+    assert [axis.patches[0].get_height() for axis in window_axes] == pytest.approx(hybrid)
+    plt.close("all")

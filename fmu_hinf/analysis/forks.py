@@ -439,8 +439,8 @@ def fork_summary(scenario: Scenario, fork: Fork, moments: dict | None = None) ->
     Examples
     --------
     >>> from fmu_hinf import load_scenario
-    >>> scenario = load_scenario("example2")
-    >>> summary = fork_summary(scenario, run_fork(scenario, 400))
+    >>> scenario = load_scenario("example1")
+    >>> summary = fork_summary(scenario, run_fork(scenario, 300))
     >>> row = summary["comparisons"][0]
     >>> row["comparison"], row["window"], abs(row["z_scheme"]) < 3
     ('T1', 3, True)
