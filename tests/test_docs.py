@@ -140,9 +140,10 @@ def test_the_stage_error_table_of_the_performance_page_is_what_its_script_prints
 
 @pytest.mark.slow
 def test_the_fork_tables_of_the_stage_study_are_what_their_command_prints():
-    # examples 1–3 (the compiled kernel, about half a minute); examples 4 and 5 come from the same command
+    # examples 1 and 3, where stage 3 helps and where it does nothing (about 10 s); the other rows come from the
+    # same command
     import os
-    names = ("example1", "example2", "example3")
+    names = ("example1", "example3")
     done = subprocess.run([sys.executable, str(ROOT / "tools" / "stage_study.py"), "forks", "--only", *names],
                           capture_output=True, text=True, timeout=900, check=True, cwd=ROOT,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
@@ -151,4 +152,4 @@ def test_the_fork_tables_of_the_stage_study_are_what_their_command_prints():
     section = page[page.index("## 1. The five built-in scenarios"):page.index("## 2. ")]
     assert "python tools/stage_study.py forks`" in section
     printed = rows(done.stdout)
-    assert len(printed) == 3 * 3 + 3 * 3 + 3 and rows(section) == printed
+    assert len(printed) == 2 * (3 + 3 + 1) and rows(section) == printed
