@@ -6,7 +6,7 @@ which Python's ``%`` operator fills the same way; the native build generates ``m
 
 Examples
 --------
->>> LATE_SAMPLE % (1, 0.05, 0.06, 0.01)[:48]
+>>> (LATE_SAMPLE % (1, 0.05, 0.06, 0.01))[:52]
 'sample of xr taken late: sample 1 is due at t = 0.05'
 """
 
