@@ -60,6 +60,8 @@ _PUBLIC = {
     "run_cosimulation": "cosim.master",
     "Cosimulation": "cosim.master",
     "export_ssp": "interop.ssp",
+    "load_result": "app.reports",
+    "RunResult": "app.reports",
     "FmuHinfError": "core.errors",
     "InputError": "core.errors",
     "InfeasibleRho": "core.errors",

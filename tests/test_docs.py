@@ -86,6 +86,22 @@ def test_the_python_session_of_the_readme_runs(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
+def test_the_plot_of_a_loaded_result_in_running_md_runs_on_what_fmu_hinf_run_wrote(built, tmp_path, monkeypatch):
+    import matplotlib
+    matplotlib.use("Agg")
+    from fmu_hinf.app.cli import main
+    (recipe,) = [block for block in code_blocks(ROOT / "docs" / "running.md", "python") if "load_result" in block]
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "example1", "--fmus", str(built["example1"].folder), "--no-plots", "--json"]) == 0
+    namespace = {}
+    exec(compile(recipe, "running.md", "exec"), namespace)  # noqa: S102 - the documentation's own code
+    assert (tmp_path / "tracking.png").stat().st_size > 10_000
+    result = namespace["result"]
+    assert [window.stage for window in result.windows] == [1, 2, 3]
+    assert result.trajectory.stage_rms_e()[0].tolist() == result.summary["stage_rms_e"]
+
+
+@pytest.mark.slow
 def test_the_native_fmu_recipes_compile_an_fmu_and_run_your_plant_in_ecos(built_native, tmp_path):
     import ctypes
     import shutil
