@@ -50,6 +50,7 @@ _PUBLIC = {
     "monte_carlo_summary": "analysis.comparison",
     "Trajectory": "analysis.trajectory",
     "run_monte_carlo": "analysis.montecarlo",
+    "run_monte_carlo_on_cluster": "app.cluster",
     "exact_moments": "analysis.moments",
     "scheme_moments": "analysis.moments",
     "closed_loop": "analysis.closed_loop",

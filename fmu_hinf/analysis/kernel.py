@@ -9,8 +9,9 @@ all of them and deterministic disturbances. The numpy engine stays the
 reference; the tests hold the two to 1e-12.
 
 Layout: paths are the innermost, contiguous axis (``(n, block)`` state
-arrays), so the per-path arithmetic vectorises; one thread per core takes a
-contiguous range of paths and keeps its own partial sums.
+arrays), so the per-path arithmetic vectorises; the paths are split into a
+number of contiguous ranges fixed by the work (:func:`partitions`), each with
+its own partial sums, which numba's threads share out.
 
 Two kernels: for n ≤ :data:`UNROLLED_LIMIT` one generated for the loop's
 dimensions and the :class:`Structure` of its coefficients
@@ -505,6 +506,32 @@ def structure(loop, maps) -> Structure:
     return Structure.of(*_coefficients(loop, maps))
 
 
+PARTITIONS = 16
+"""The most ranges a call's paths are split into, each with its own partial sums (up to this many cores work on
+one call)."""
+PARTIAL_SUMS_BYTES = 64 * 2 ** 20
+"""The most memory the partial sums of one call may take (they are summed at the end)."""
+
+
+def partitions(paths: int, steps: int, n: int, second_moments: bool) -> int:
+    """How many ranges of paths :func:`accumulate` sums separately, from the work alone — never from the machine.
+
+    Each range keeps its own running sums of x̃ (and x̃x̃'), added up in range order at the end, so the sums of
+    a call are the same bits whatever thread count runs it (numba's threads take the ranges in any order, and a
+    range's own sums do not depend on which thread runs it). The ranges are whole blocks of :data:`BLOCK` paths
+    as far as they can be, at most :data:`PARTITIONS` and at most :data:`PARTIAL_SUMS_BYTES` of partial sums.
+
+    Examples
+    --------
+    >>> partitions(2000, 600, 1, False), partitions(200, 600, 1, False), partitions(10 ** 5, 600, 1, False)
+    (16, 2, 16)
+    """
+    blocks = -(-paths // BLOCK)
+    per_part = (steps + 1) * (2 * n + (2 * n) ** 2 * bool(second_moments)) * 8
+    most = max(1, min(PARTITIONS, PARTIAL_SUMS_BYTES // per_part))
+    return max(1, -(-blocks // -(-blocks // most)))
+
+
 def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | None = None,
                second_moments: bool = True, threads: int | None = None, unrolled: bool = True,
                structural_zeros: bool = True):
@@ -521,6 +548,9 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     streams : (seed, first_path, paths, antithetic), optional
         Instead of ``dW``: the kernel draws each path's increments from its own stream, the numbers
         :func:`~fmu_hinf.analysis.noise.brownian_increments` draws (only where :func:`generated`).
+    threads : int, optional
+        The ranges of paths summed separately; by default :func:`partitions`, which depends on the work alone,
+        so the result does not depend on the machine's thread count.
     unrolled : bool
         Run the kernel generated for the loop's dimensions (n ≤ :data:`UNROLLED_LIMIT`); False runs the
         general one (the benchmark's baseline).
@@ -539,12 +569,12 @@ def accumulate(loop, maps, dW: np.ndarray | None = None, *, streams: tuple | Non
     unrolled = unrolled and generated(n)
     if (dW is None) == (streams is None) or (streams is not None and not unrolled):
         raise InputError("dW", "give the increments or, to a kernel that draws them, their streams")
-    threads = threads or numba.get_num_threads()
     steps = maps.h.size
     if streams is None:
         paths, draw, seed, first_path, antithetic = dW.shape[0], False, 0, 0, False
     else:
         (seed, first_path, paths, antithetic), draw, dW = streams, True, np.zeros((1, 1))
+    threads = threads or partitions(paths, steps, n, second_moments)
     integrals = np.zeros((5, paths, 3))
     z_tN = np.zeros((paths, 2 * n))
     z_T1 = np.zeros((paths, 2 * n))

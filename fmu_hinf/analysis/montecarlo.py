@@ -40,14 +40,23 @@ class PathStatistics:
     def __init__(self):
         self.count, self.mean, self.centred = 0, np.zeros(_SIZE), np.zeros((_SIZE, _SIZE))
 
-    def add(self, block: np.ndarray) -> None:
-        count = block.shape[0]
+    @staticmethod
+    def of(block: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        """A chunk's own count, mean and centred sum of squares (what :meth:`merge` takes)."""
         mean = block.mean(axis=0)
         deviations = block - mean
+        return block.shape[0], mean, deviations.T @ deviations
+
+    def merge(self, count: int, mean: np.ndarray, centred: np.ndarray) -> None:
+        """Take in the statistics of a chunk of paths (from :meth:`of`)."""
         delta, total = mean - self.mean, self.count + count
-        self.centred += deviations.T @ deviations + np.outer(delta, delta) * (self.count * count / total)
+        self.centred += centred + np.outer(delta, delta) * (self.count * count / total)
         self.mean = self.mean + delta * (count / total)
         self.count = total
+
+    def add(self, block: np.ndarray) -> None:
+        """Take in a chunk's measurements ((paths, 18))."""
+        self.merge(*self.of(block))
 
     @staticmethod
     def measurements(integrals, zPz_tN, zPz_T1, final_x2) -> np.ndarray:
@@ -84,7 +93,7 @@ class MonteCarlo:
     second: np.ndarray | None
     path_mean: np.ndarray
     path_covariance: np.ndarray
-    design: Design
+    design: Design | None
     adaptation: dict | None = None
 
     @property
@@ -145,6 +154,216 @@ def design_on_common_reference(scenario: Scenario, times: np.ndarray, xr: np.nda
     raise AssertionError("the grid has no point at tN")  # the communication grid always lands on tN
 
 
+@dataclass(frozen=True)
+class MonteCarloPlan:
+    """What every chunk of a Monte Carlo run needs, made once (:func:`plan_monte_carlo`) and picklable, so a
+    chunk runs the same in this process or in another.
+
+    The unit of work is the chunk of paths starting at each multiple of ``chunk``: its statistics depend on
+    its paths alone (each path has its own stream, and the compiled kernel's partial sums are fixed by the
+    number of paths, not by the threads that compute them), and merging them in chunk order
+    (:class:`MonteCarloMerge`) gives the same bits however the chunks were spread over processes.
+    """
+
+    scenario: Scenario
+    paths: int
+    chunk: int
+    seed: int
+    scheme: str
+    antithetic: bool
+    second_moments: bool
+    fast: bool
+    """Whether the compiled kernel runs (else the numpy engine)."""
+    design: Design | None
+    """The gains every path sees; None when the controller designs them at tN (the numpy engine without a given
+    design; see :attr:`shares_first_design`)."""
+    loop: object = None
+    maps: object = None
+
+    @property
+    def shares_first_design(self) -> bool:
+        """Whether the chunks after the first are given the design the first chunk's controller made at tN (the
+        numpy engine without a given design). An adapting controller instead designs in every chunk, as it
+        does on every path: it cannot start from given gains."""
+        return self.design is None and not self.scenario.adaptation.enabled
+
+    @property
+    def inside(self) -> bool:
+        """Whether the kernel draws the increments itself."""
+        return self.fast and kernel.generated(self.scenario.n)
+
+    @property
+    def firsts(self) -> range:
+        """The first path of each chunk."""
+        return range(0, self.paths, self.chunk)
+
+    def size(self, first: int) -> int:
+        """The paths of the chunk that starts at path ``first``."""
+        return min(self.chunk, self.paths - first)
+
+
+@dataclass(frozen=True)
+class ChunkStatistics:
+    """What one chunk of paths contributes (:func:`chunk_statistics`): the mean and centred sum of squares of
+    its per-path measurements (:data:`PER_PATH`), its sums of x̃ (and x̃x̃') per grid point, an adapting
+    controller's counts, and the design its controller made at tN (None where the plan gave the design)."""
+
+    first: int
+    count: int
+    mean: np.ndarray
+    centred: np.ndarray
+    sum_z: np.ndarray
+    sum_zz: np.ndarray | None
+    counts: dict | None
+    design: Design
+
+
+@single_threaded
+def plan_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, scheme: str | None = None,
+                     antithetic: bool = False, chunk: int = 10_000, design: Design | None = None,
+                     engine: str = "auto", second_moments: bool = True) -> MonteCarloPlan:
+    """Check the arguments of :func:`run_monte_carlo` (which has their description) and make the plan its chunks
+    share: the design at tN for the compiled kernel, its closed loop and step maps.
+
+    Examples
+    --------
+    >>> from fmu_hinf import load_scenario
+    >>> plan = plan_monte_carlo(load_scenario("example1"), 2500, chunk=1000)
+    >>> list(plan.firsts), plan.size(2000)
+    ([0, 1000, 2000], 500)
+    """
+    if not isinstance(scenario, Scenario):
+        raise InputError("scenario", f"expected a Scenario (see fmu_hinf.load_scenario), got {type(scenario).__name__}")
+    scheme = scheme or scenario.scheme
+    if engine not in ENGINES:
+        raise InputError("engine", f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    paths, chunk = as_count("paths", paths, minimum=2, why="a standard error needs two"), as_count("chunk", chunk)
+    if paths > MAX_PATHS:
+        raise InputError("paths", f"at most {MAX_PATHS:,} (a path's index is an FMI Integer, which the "
+                                  f"ExogenousSource FMU's 'path' carries), got {paths:,}")
+    steps, n = scenario.grid().size - 1, scenario.n
+    fast = engine == "numba" or (engine == "auto" and kernel.available() and scenario.deterministic
+                                 and scenario.single_model)
+    if fast:
+        require_single_model(scenario)
+    if fast and not scenario.deterministic:
+        raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")
+    if fast and not kernel.available():
+        raise InputError("engine", "numba is not installed (pip install numba)")
+    inside = fast and kernel.generated(n)
+    # only a chunk is ever held (the paths' statistics are streamed): its measurements, and its increments
+    # unless the kernel draws them itself, and for the numpy engine its states and disturbances too
+    per_path = 2 * _SIZE + (0 if inside else steps) + (0 if fast else (steps + 1) * (3 * n + scenario.nv + 1))
+    block = min(chunk, paths)
+    check_memory("chunk", 8.0 * block * per_path, f"chunks of {block:,} paths of {steps} steps")
+    seed = scenario.seed if seed is None else seed
+    loop = maps = None
+    if fast:
+        times = scenario.grid()
+        if design is None:
+            design = design_on_common_reference(scenario, times, common_reference(scenario))
+        loop = closed_loop(scenario, design)
+        maps = step_maps(loop, scheme)
+    return MonteCarloPlan(scenario, paths, chunk, seed, scheme, bool(antithetic), bool(second_moments), fast, design,
+                          loop, maps)
+
+
+def prepare_kernel(plan: MonteCarloPlan, notify=None) -> None:
+    """Compile the plan's kernel, or load it from the cache, before the paths (``notify`` is told which)."""
+    if not plan.fast:
+        return
+    source = kernel.machine_code(plan.loop, plan.maps)
+    if source != "ready":
+        if notify is not None:
+            notify(f"compiling the Monte Carlo kernel for this loop (once per machine and loop structure, "
+                   f"usually {kernel.COMPILE_TIME}; later runs load it)" if source == "compile" else
+                   "loading the compiled Monte Carlo kernel from the cache")
+        kernel.warm_up(plan.loop, plan.maps, second_moments=plan.second_moments)
+
+
+@single_threaded
+def chunk_statistics(plan: MonteCarloPlan, first: int, design: Design | None = None, *,
+                     buffer: np.ndarray | None = None) -> ChunkStatistics:
+    """Simulate the chunk of paths that starts at path ``first`` and return what it contributes.
+
+    ``design`` is the first chunk's, for the chunks after it where the plan has none
+    (:attr:`MonteCarloPlan.shares_first_design`); ``buffer`` is room for the increments to reuse from chunk to
+    chunk (where the kernel does not draw them itself).
+    """
+    scenario, times, n = plan.scenario, plan.scenario.grid(), plan.scenario.n
+    design = design if plan.shares_first_design else plan.design
+    block = plan.size(first)
+    if not plan.inside:
+        inputs = exogenous_inputs(scenario, times, block, seed=plan.seed, first_path=first, antithetic=plan.antithetic,
+                                  dW_out=None if buffer is None else buffer[:block])
+    counts = None
+    if plan.fast:
+        increments = {"streams": (plan.seed, first, block, plan.antithetic)} if plan.inside else {"dW": inputs.dW}
+        integrals, z_tN, z_T1, final_x2, sum_z, sum_zz = kernel.accumulate(
+            plan.loop, plan.maps, second_moments=plan.second_moments, **increments)
+    else:
+        gains = None if design is None else Gains(design.K2, design.K3, design.P2, design.P3)
+        controller = HybridController.for_scenario(scenario, gains)
+        accumulator = Accumulator(times, block, n, scenario.Q, scenario.R, second_moments=plan.second_moments)
+        integrate(scenario, controller, times, inputs, accumulator, paths=block, scheme=plan.scheme)
+        design = design or controller.design
+        if scenario.adaptation.enabled:
+            counts = dict.fromkeys(("alarms", "redesigns", "refused", "paths_with_alarm", "paths_redesigned"), 0)
+            adaptation = controller.adaptation
+            if adaptation is not None:
+                for name, values in (("alarms", adaptation.alarms), ("redesigns", adaptation.redesigns),
+                                     ("refused", adaptation.refusals), ("paths_with_alarm", adaptation.alarms > 0),
+                                     ("paths_redesigned", adaptation.redesigns > 0)):
+                    counts[name] += int(np.sum(values))
+        integrals, z_tN, z_T1 = accumulator.integrals, accumulator.z_tN, accumulator.z_T1
+        final_x2, sum_z, sum_zz = accumulator.final_x2, accumulator.sum_z, accumulator.sum_zz
+    measurements = PathStatistics.measurements(integrals, ((z_tN @ design.P2) * z_tN).sum(axis=1),
+                                               ((z_T1 @ design.P3) * z_T1).sum(axis=1), final_x2)
+    return ChunkStatistics(first, *PathStatistics.of(measurements), sum_z, sum_zz if plan.second_moments else None,
+                           counts, None if plan.design is not None else design)
+
+
+class MonteCarloMerge:
+    """The chunks' statistics merged one by one, in chunk order (floating-point merging depends on the order):
+    the same bits whichever processes computed them."""
+
+    def __init__(self, plan: MonteCarloPlan):
+        steps, n = plan.scenario.grid().size - 1, plan.scenario.n
+        self.plan, self.design, self.statistics = plan, plan.design, PathStatistics()
+        self.sum_z = np.zeros((steps + 1, 2 * n))
+        self.sum_zz = np.zeros((steps + 1, 2 * n, 2 * n)) if plan.second_moments else None
+        self.counts = (dict.fromkeys(("alarms", "redesigns", "refused", "paths_with_alarm", "paths_redesigned"), 0)
+                       if plan.scenario.adaptation.enabled else None)
+        self._next = iter(plan.firsts)
+
+    def add(self, chunk: ChunkStatistics) -> None:
+        """Take in the next chunk (they come in chunk order)."""
+        expected = next(self._next, None)
+        if chunk.first != expected:
+            raise AssertionError(f"chunks merge in chunk order: expected the chunk at path {expected}, got "
+                                 f"{chunk.first}")
+        self.sum_z += chunk.sum_z
+        if self.sum_zz is not None:
+            self.sum_zz += chunk.sum_zz
+        self.statistics.merge(chunk.count, chunk.mean, chunk.centred)
+        if self.counts is not None and chunk.counts is not None:
+            for name, value in chunk.counts.items():
+                self.counts[name] += value
+        self.design = self.design or chunk.design
+
+    def result(self) -> MonteCarlo:
+        """The run's statistics, once every chunk is in."""
+        plan, paths = self.plan, self.plan.paths
+        if self.statistics.count != paths:
+            raise AssertionError(f"{self.statistics.count} of {paths} paths merged")
+        times = plan.scenario.grid()
+        require_finite("the Monte Carlo mean of x̃", times, self.sum_z)
+        stage = stage_schedule(times, plan.scenario.tN, plan.scenario.T1)
+        return MonteCarlo(paths, times, stage, self.sum_z / paths, None if self.sum_zz is None else self.sum_zz / paths,
+                          self.statistics.mean, self.statistics.centred / (paths - 1), self.design,
+                          None if self.counts is None else {name: value / paths for name, value in self.counts.items()})
+
+
 @single_threaded
 def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, scheme: str | None = None,
                     antithetic: bool = False, chunk: int = 10_000, design: Design | None = None,
@@ -162,7 +381,9 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     antithetic : bool
         Antithetic Brownian pairs.
     chunk : int
-        Paths per chunk (bounds the memory).
+        Paths per chunk (bounds the memory). The chunks are also the unit of work of a run spread over
+        processes (``fmu-hinf montecarlo --scheduler``), which gives the same bits as this function with the
+        same ``chunk``.
     design : Design, optional
         The gains; by default the controller records its samples and designs
         at tN as a real one does, and every path then sees that controller.
@@ -190,88 +411,18 @@ def run_monte_carlo(scenario: Scenario, paths: int, *, seed: int | None = None, 
     >>> bool(rms[0] > rms[1] > rms[2])
     True
     """
-    if not isinstance(scenario, Scenario):
-        raise InputError("scenario", f"expected a Scenario (see fmu_hinf.load_scenario), got {type(scenario).__name__}")
-    scheme = scheme or scenario.scheme
-    if engine not in ENGINES:
-        raise InputError("engine", f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
-    paths, chunk = as_count("paths", paths, minimum=2, why="a standard error needs two"), as_count("chunk", chunk)
-    if paths > MAX_PATHS:
-        raise InputError("paths", f"at most {MAX_PATHS:,} (a path's index is an FMI Integer, which the "
-                                  f"ExogenousSource FMU's 'path' carries), got {paths:,}")
-    steps, n = scenario.grid().size - 1, scenario.n
-    fast = engine == "numba" or (engine == "auto" and kernel.available() and scenario.deterministic
-                                 and scenario.single_model)
-    if fast:
-        require_single_model(scenario)
-    if fast and not scenario.deterministic:
-        raise InputError("engine", "the numba kernel needs deterministic disturbances and no worst case")
-    if fast and not kernel.available():
-        raise InputError("engine", "numba is not installed (pip install numba)")
-    inside = fast and kernel.generated(n)
-    # only a chunk is ever held (the paths' statistics are streamed): its measurements, and its increments
-    # unless the kernel draws them itself, and for the numpy engine its states and disturbances too
-    per_path = 2 * _SIZE + (0 if inside else steps) + (0 if fast else (steps + 1) * (3 * n + scenario.nv + 1))
-    block = min(chunk, paths)
-    check_memory("chunk", 8.0 * block * per_path, f"chunks of {block:,} paths of {steps} steps")
-    times = scenario.grid()
-    steps = times.size - 1
-    n = scenario.n
-    sum_z = np.zeros((steps + 1, 2 * n))
-    sum_zz = np.zeros((steps + 1, 2 * n, 2 * n)) if second_moments else None
-    statistics = PathStatistics()
-    seed = scenario.seed if seed is None else seed
-    # a kernel that draws the increments itself needs no buffer for them; otherwise the kernel is done with a
-    # chunk's increments when it returns, so the chunks share one buffer
-    dW_buffer = np.empty((min(chunk, paths), steps)) if fast and not inside else None
-    counts = ({"alarms": 0, "redesigns": 0, "refused": 0, "paths_with_alarm": 0, "paths_redesigned": 0}
-              if scenario.adaptation.enabled else None)
-    if fast:
-        if design is None:
-            design = design_on_common_reference(scenario, times, common_reference(scenario))
-        loop = closed_loop(scenario, design)
-        maps = step_maps(loop, scheme)
-        source = kernel.machine_code(loop, maps)
-        if source != "ready":
-            if notify is not None:
-                notify(f"compiling the Monte Carlo kernel for this loop (once per machine and loop structure, "
-                       f"usually {kernel.COMPILE_TIME}; later runs load it)" if source == "compile" else
-                       "loading the compiled Monte Carlo kernel from the cache")
-            kernel.warm_up(loop, maps, second_moments=second_moments)
+    plan = plan_monte_carlo(scenario, paths, seed=seed, scheme=scheme, antithetic=antithetic, chunk=chunk,
+                            design=design, engine=engine, second_moments=second_moments)
+    prepare_kernel(plan, notify)
     if progress is not None:
         progress(0)
-    for first in range(0, paths, chunk):
-        block = min(chunk, paths - first)
-        if not inside:
-            inputs = exogenous_inputs(scenario, times, block, seed=seed, first_path=first, antithetic=antithetic,
-                                      dW_out=None if dW_buffer is None else dW_buffer[:block])
-        if fast:
-            increments = {"streams": (seed, first, block, antithetic)} if inside else {"dW": inputs.dW}
-            block_integrals, block_tN, block_T1, block_x2, block_z, block_zz = kernel.accumulate(
-                loop, maps, second_moments=second_moments, **increments)
-        else:
-            gains = None if design is None else Gains(design.K2, design.K3, design.P2, design.P3)
-            controller = HybridController.for_scenario(scenario, gains)
-            accumulator = Accumulator(times, block, n, scenario.Q, scenario.R, second_moments=second_moments)
-            integrate(scenario, controller, times, inputs, accumulator, paths=block, scheme=scheme)
-            design = design or controller.design
-            if counts is not None and controller.adaptation is not None:
-                adaptation = controller.adaptation
-                for name, values in (("alarms", adaptation.alarms), ("redesigns", adaptation.redesigns),
-                                     ("refused", adaptation.refusals), ("paths_with_alarm", adaptation.alarms > 0),
-                                     ("paths_redesigned", adaptation.redesigns > 0)):
-                    counts[name] += int(np.sum(values))
-            block_integrals, block_tN, block_T1 = accumulator.integrals, accumulator.z_tN, accumulator.z_T1
-            block_x2, block_z, block_zz = accumulator.final_x2, accumulator.sum_z, accumulator.sum_zz
-        sum_z += block_z
-        if second_moments:
-            sum_zz += block_zz
-        statistics.add(PathStatistics.measurements(block_integrals, ((block_tN @ design.P2) * block_tN).sum(axis=1),
-                                                   ((block_T1 @ design.P3) * block_T1).sum(axis=1), block_x2))
+    merge = MonteCarloMerge(plan)
+    # a kernel that draws the increments itself needs no buffer for them; otherwise the kernel is done with a
+    # chunk's increments when it returns, so the chunks share one buffer
+    steps = scenario.grid().size - 1
+    buffer = np.empty((min(plan.chunk, plan.paths), steps)) if plan.fast and not plan.inside else None
+    for first in plan.firsts:
+        merge.add(chunk_statistics(plan, first, merge.design, buffer=buffer))
         if progress is not None:
-            progress(block)
-    require_finite("the Monte Carlo mean of x̃", times, sum_z)
-    stage = stage_schedule(times, scenario.tN, scenario.T1)
-    return MonteCarlo(paths, times, stage, sum_z / paths, None if sum_zz is None else sum_zz / paths,
-                      statistics.mean, statistics.centred / (paths - 1), design,
-                      None if counts is None else {name: value / paths for name, value in counts.items()})
+            progress(plan.size(first))
+    return merge.result()

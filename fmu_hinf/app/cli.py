@@ -76,10 +76,18 @@ def _montecarlo(args) -> int:
     from ..analysis.montecarlo import run_monte_carlo
 
     scenario = _scenario(args)
+    if args.workers is not None and args.scheduler != "local":
+        raise InputError("workers", "is the number of processes of a local cluster: give --scheduler local too")
     with progress(args.paths, "montecarlo", "path", quiet=args.json) as advance:
         # the per-point second moments are the costliest statistic, and nothing here prints them
-        mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
-                             chunk=args.chunk, second_moments=False, progress=advance, notify=_note(args.json))
+        options = dict(scheme=args.scheme, antithetic=args.antithetic, chunk=args.chunk, second_moments=False,
+                       progress=advance, notify=_note(args.json))
+        if args.scheduler is None:
+            mc = run_monte_carlo(scenario, args.paths, **options)
+        else:
+            from .cluster import run_monte_carlo_on_cluster
+            mc = run_monte_carlo_on_cluster(scenario, args.paths, scheduler=args.scheduler,
+                                            workers=args.workers or os.cpu_count() or 1, **options)
     summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic)
     if args.json:
         print_json(summary)
@@ -372,7 +380,13 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--seed", type=int, help="override the scenario's seed")
     montecarlo.add_argument("--scheme", choices=SCHEME.values, help="SDE scheme (default: the scenario's)")
     montecarlo.add_argument("--antithetic", action="store_true", help="antithetic Brownian pairs")
-    montecarlo.add_argument("--chunk", type=int, default=2000, help="paths per chunk (bounds the memory)")
+    montecarlo.add_argument("--chunk", type=int, default=2000,
+                            help="paths per chunk (bounds the memory; the unit of work on a cluster)")
+    montecarlo.add_argument("--scheduler",
+                            help="spread the chunks over dask workers: local (a LocalCluster of --workers processes) "
+                                 "or a scheduler's address such as tcp://host:8786; the same numbers, bit for bit, as "
+                                 "in this process (default: this process)")
+    montecarlo.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the number of cores)")
     _add_adapt_option(montecarlo)
     montecarlo.add_argument("--json", action="store_true", help="print one JSON object")
     montecarlo.set_defaults(handler=_montecarlo)

@@ -270,14 +270,18 @@ LOCAL_CLUSTER_CONFIG = {
 }
 
 
-def local_cluster(workers: int):
-    """A dask ``LocalCluster`` of ``workers`` single-threaded processes with `LOCAL_CLUSTER_CONFIG`; the worker
-    processes ignore SIGINT, so Ctrl-C stops the driver alone, which then closes them."""
+def local_cluster(workers: int, environ: dict | None = None):
+    """A dask ``LocalCluster`` of ``workers`` single-threaded processes with `LOCAL_CLUSTER_CONFIG` (and the
+    environment variables ``environ``); the worker processes ignore SIGINT, so Ctrl-C stops the driver alone,
+    which then closes them."""
     import dask
     from distributed import LocalCluster
     with dask.config.set(LOCAL_CLUSTER_CONFIG), interrupts.children_ignore_sigint():
+        # no dashboard; the scheduler's HTTP routes on a free port (on dask's 8787, taken by another cluster,
+        # it warns on stderr)
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                            silence_logs=logging.ERROR)
+                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=logging.ERROR,
+                            env=dict(environ or {}))
 
 
 def _check_scheduler(scheduler: str) -> None:
