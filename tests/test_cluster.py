@@ -45,7 +45,8 @@ def dask_cluster(tmp_path_factory):
         address = json.loads(address_file.read_text())["address"]
         for index in range(2):
             processes.append(subprocess.Popen(
-                dask + ["worker", address, "--nthreads", "1", "--no-dashboard", "--name", f"worker-{index}"],
+                dask + ["worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard", "--name",
+                        f"worker-{index}"],
                 cwd=folder, env={**environment, "NUMBA_NUM_THREADS": "1"}, stdout=subprocess.DEVNULL,
                 stderr=open(folder / f"worker-{index}.log", "w")))
         from distributed import Client
