@@ -82,8 +82,9 @@ def every_variant(request):
     return {name: native[name, fmi] for name in EXAMPLES}
 
 
-def renamed_plant(source: Path, target: Path, renames: dict) -> Path:
-    """A copy of a plant FMU whose variables carry other names: an FMU as someone else might have built it."""
+def renamed_plant(source: Path, target: Path, renames: dict, attributes: dict | None = None) -> Path:
+    """A copy of a plant FMU whose variables carry other names (and whose model description gives ``attributes``
+    other values): an FMU as someone else might have built it."""
     with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as copy:
         for item in original.infolist():
             data = original.read(item.filename)
@@ -91,6 +92,8 @@ def renamed_plant(source: Path, target: Path, renames: dict) -> Path:
                 text = data.decode("utf-8")
                 for ours, theirs in renames.items():
                     text = re.sub(f'name="{re.escape(ours)}"', f'name="{theirs}"', text)
+                for attribute, value in (attributes or {}).items():
+                    text = re.sub(f'{attribute}="[^"]*"', f'{attribute}="{value}"', text)
                 data = text.encode("utf-8")
             copy.writestr(item, data)
     return target

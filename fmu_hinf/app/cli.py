@@ -46,14 +46,65 @@ def _design(args) -> int:
     return 0
 
 
-def _scenario(args):
-    """The scenario a command names, with its --seed and --adapt applied where the command has them."""
-    scenario = load_scenario(args.scenario)
+def _scenario(args, scenario=None):
+    """The scenario a command names (or ``scenario``), with its --seed and --adapt applied where the command has
+    them."""
+    scenario = load_scenario(args.scenario) if scenario is None else scenario
     if getattr(args, "seed", None) is not None:
         scenario = scenario.replace(seed=args.seed)
     if getattr(args, "adapt", False):
         scenario = scenario.replace(adapt=True)
     return scenario
+
+
+def _connect(args) -> dict:
+    """--connect CONNECTOR=NAME, repeated, as ``{connector: name}``."""
+    connect = {}
+    for item in args.connect or []:
+        ours, _, theirs = item.partition("=")
+        if not ours or not theirs:
+            raise InputError("connect", f"expected CONNECTOR=NAME (such as x[1]=position), got {item!r}")
+        connect[ours.strip()] = theirs.strip()
+    if connect and not args.plant:
+        raise InputError("connect", "renames the connectors of your own plant FMU; give it with --plant")
+    return connect
+
+
+def _loop(args, stack):
+    """What `run` co-simulates: (scenario, FMUs or None when the scenario's are to be built or reused, a plant of
+    one's own or None, parameters to set, where the noise comes from). An SSP package is opened in ``stack``."""
+    from ..cosim.wiring import own_plant
+    if not str(args.scenario).endswith(".ssp"):
+        if args.scenario_of_package:
+            raise InputError("scenario", "--scenario names the scenario of an SSP package run as `run FILE.ssp`")
+        scenario = _scenario(args)
+        connect = _connect(args)
+        plant = own_plant(scenario, args.plant, connect) if args.plant else None
+        return scenario, None, plant, {}, args.exogenous or "master"
+    from dataclasses import replace
+    from ..interop.ssp import SCENARIO_RESOURCE, open_package, package_loop
+    from .scenario_files import scenario_from_dict
+    for option, given in (("plant", args.plant), ("connect", args.connect), ("fmus", args.fmus),
+                          ("native", args.native), ("fmi", args.fmi != 2)):
+        if given:
+            raise InputError(option, "applies to a scenario's own FMUs; an SSP package brings its FMUs and says how "
+                                     "they connect")
+    try:
+        package = stack.enter_context(open_package(args.scenario))
+        if args.scenario_of_package:
+            scenario, origin = load_scenario(args.scenario_of_package), str(args.scenario_of_package)
+        elif package.scenario_data is None:
+            raise InputError("scenario", f"{package.path.name} does not carry the scenario it was made for "
+                                         f"(export-ssp stores it as {SCENARIO_RESOURCE}); name it with --scenario FILE")
+        else:
+            scenario, origin = scenario_from_dict(package.scenario_data), f"the scenario it carries ({SCENARIO_RESOURCE})"
+        # its results are the package's: results/STEM of the .ssp, and a folder of another's is refused
+        scenario = _scenario(args, replace(scenario, source=str(package.path.resolve())))
+        fmus, plant, parameters = package_loop(package, scenario, origin)
+    except BaseException:
+        stack.close()
+        raise
+    return scenario, fmus, plant, parameters, args.exogenous or "fmu"
 
 
 def _fmus(scenario, folder, args, *, quiet: bool = False):
@@ -139,21 +190,24 @@ def _build(args) -> int:
 
 
 def _run(args) -> int:
+    from contextlib import ExitStack
     from ..cosim.master import run_cosimulation
     from .reports import results_folder, write_results
 
-    scenario = _scenario(args)
+    stack = ExitStack()  # an SSP package's extracted FMUs, removed after the run
+    scenario, fmus, plant, parameters, exogenous = _loop(args, stack)
     output = Path(args.output or f"results/{scenario.folder_name}")
-    with removed_if_left_empty(output):  # an interrupted or failed run leaves no empty folder behind
+    with stack, removed_if_left_empty(output):  # an interrupted or failed run leaves no empty folder behind
         folder = results_folder(output, scenario)  # before the work
-        fmus = _fmus(scenario, args.fmus, args, quiet=args.json)
+        fmus = fmus or _fmus(scenario, args.fmus, args, quiet=args.json)
         times = scenario.grid()
         steps = times.size - 1
         fork = steps - int(np.searchsorted(times, scenario.T1))  # the fork re-runs [T1, Tf]
         with progress(steps + fork, f"co-simulation ({steps} steps, then {fork} of the fork at T1)", "step",
                       quiet=args.json) as advance:
-            result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
-                                      logging_on=args.fmu_logging, progress=advance)
+            result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=exogenous, fork=True,
+                                      logging_on=args.fmu_logging, progress=advance, plant=plant,
+                                      parameters=parameters)
         data = write_results(folder, result, scenario, plots=not args.no_plots, error_scale=args.error_scale)
     if args.json:
         print_json(data)
@@ -171,8 +225,16 @@ def _run(args) -> int:
               "     one step after the schedule; the fork below uses the schedule's [T1, Tf], hence its stage-3 RMS)")
     print(f"  Ar_hat = {np.round(np.array(data['Ar_hat']), 4).tolist()}")
     print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
-    print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
-          f" staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} (ratio {fork['ratio_rms']:.3f})")
+    if "plant" in data:
+        own = data["plant"]
+        print(f"  plant: {own['fmu']} (FMI {own['fmi']}.0)" + (f", its own noise ({', '.join(own['own_noise'])} not "
+                                                                 "connected)" if own["own_noise"] else ""))
+    if fork is None:
+        print(f"  {data['fork_note']}")
+    else:
+        print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 "
+              f"{fork['stage3']['rms_e']:.5g}, staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} "
+              f"(ratio {fork['ratio_rms']:.3f})")
     if "adaptation" in data:
         adaptation = data["adaptation"]
         for entry in adaptation["log"]:
@@ -192,17 +254,14 @@ def _run(args) -> int:
 def _export_ssp(args) -> int:
     from ..interop.ssp import check_fmi_version, export_ssp, ssp_target
 
+    from .scenario_files import scenario_to_dict
     scenario = _scenario(args)
     check_fmi_version(args.fmi)
-    connect = {}
-    for item in args.connect or []:
-        ours, _, theirs = item.partition("=")
-        if not ours or not theirs:
-            raise InputError("connect", f"expected CONNECTOR=NAME (such as x[1]=position), got {item!r}")
-        connect[ours.strip()] = theirs.strip()
+    connect = _connect(args)
     with removed_if_left_empty(Path(args.output).parent):
         target = ssp_target(args.output)  # before the work
-        path = export_ssp(scenario, target, _fmus(scenario, args.fmus, args), plant=args.plant, connect=connect)
+        path = export_ssp(scenario, target, _fmus(scenario, args.fmus, args), plant=args.plant, connect=connect,
+                          scenario_data=scenario_to_dict(scenario))
     print(path)
     return 0
 
@@ -289,6 +348,14 @@ def _add_variant_options(parser: argparse.ArgumentParser, fmi_help: str = "FMI v
     parser.add_argument("--fmi", type=int, choices=(2, 3), default=2, help=fmi_help)
 
 
+def _add_plant_options(parser: argparse.ArgumentParser, versions: str) -> None:
+    parser.add_argument("--plant", help=f"your own plant FMU ({versions} co-simulation), driven by the controller in "
+                                        "place of the scenario's StochasticPlant")
+    parser.add_argument("--connect", action="append", metavar="CONNECTOR=NAME",
+                        help="your plant's name for one of the plant's connectors, e.g. x[1]=position (repeatable); "
+                             "noise inputs it does not have stay unconnected")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
 
@@ -302,7 +369,11 @@ def build_parser() -> argparse.ArgumentParser:
     design.set_defaults(handler=_design)
 
     run = commands.add_parser("run", help="build (when needed) and co-simulate the four FMUs; CSV, JSON, figures")
-    run.add_argument("scenario", help="built-in name or a TOML file")
+    run.add_argument("scenario", help="built-in name or a TOML file, or an SSP package (FILE.ssp) that export-ssp "
+                                      "wrote or that has its connections")
+    _add_plant_options(run, "FMI 2.0 or 3.0")
+    run.add_argument("--scenario", dest="scenario_of_package", metavar="SCENARIO",
+                     help="the scenario of an SSP package that does not carry one (export-ssp stores it)")
     run.add_argument("-o", "--output", help="results folder (default: results/SCENARIO)")
     run.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO, "
                                     "fmu-build/SCENARIO-native-fmi2 and so on for native FMUs)")
@@ -310,8 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
                      help="gauss-seidel: u(t) from x(t) (default); jacobi: every FMU on the previous outputs")
-    run.add_argument("--exogenous", choices=("master", "fmu"), default="master",
-                     help="dW and disturbances from the master's generator or from the ExogenousSource FMU")
+    run.add_argument("--exogenous", choices=("master", "fmu"),
+                     help="dW and disturbances from the master's generator or from the ExogenousSource FMU "
+                          "(default: master; for an SSP package, its source component)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--error-scale", choices=ERROR_SCALES, default="linear",
                      help="vertical axis of the |e| figure: linear, with each stage's RMS drawn over it "
@@ -337,11 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: as for build)")
     _add_variant_options(ssp, "FMI version of the FMUs: 2 (SSP 1.0 connects FMI 2.0 units, so an SSP carries "
                               "FMI 2.0 FMUs; load FMI 3.0 ones into your tool one by one)")
-    ssp.add_argument("--plant", help="your own FMI 2.0 plant FMU, driven by the controller in place of the "
-                                     "scenario's StochasticPlant")
-    ssp.add_argument("--connect", action="append", metavar="CONNECTOR=NAME",
-                     help="your plant's name for one of the plant's connectors, e.g. x[1]=position (repeatable); "
-                          "noise inputs it does not have stay unconnected")
+    _add_plant_options(ssp, "FMI 2.0")
     ssp.set_defaults(handler=_export_ssp)
 
     check = commands.add_parser("check", help="validate_fmu, fmutool -check and a smoke run for .fmu/.ssp files")

@@ -43,9 +43,9 @@ from ..core.scenario import Scenario
 from ..core.signals import SIGNALS
 from ..core.threads import single_threaded
 from ..dynamics.controller import stage_at
-from ..fmu.interface import CONTROLLER, INTERFACES, BuiltFmus, dimensions
+from ..fmu.interface import CONTROLLER, INTERFACES, BuiltFmus, base_name, dimensions
 from .unit import Unit
-from .wiring import element_links
+from .wiring import OwnPlant, element_links
 
 ORDERINGS = ("gauss-seidel", "jacobi")
 ADAPTATION_COUNTS = ("alarm_count", "redesign_count", "refused_count")
@@ -76,6 +76,12 @@ class Cosimulation:
     adaptation: list = field(default_factory=list)
     """An adapting controller's alarms and re-designs as the master saw them change: one entry per change of
     its counts (time, alarm_count, redesign_count, refused_count, design_time)."""
+    plant: dict | None = None
+    """With a plant FMU of one's own: its file, FMI version, the names it was connected by (``connect``) and the
+    noise inputs it does not have (``own_noise``: its noise is its own, and the recorded dW and disturbances
+    it did not get are NaN)."""
+    fork_note: str = ""
+    """Why there is no fork when one was asked for (a unit that cannot save and restore its state)."""
 
     @property
     def steps_per_second(self) -> float:
@@ -111,18 +117,22 @@ class Master:
         The instantiation's loggingOn; FMU messages go to the ``fmu_hinf.fmu.*`` loggers.
     exogenous : {"master", "fmu"}
         Where dW and the disturbances come from.
+    plant : OwnPlant, optional
+        A plant FMU of one's own in place of ``fmus``' StochasticPlant (:func:`~fmu_hinf.cosim.wiring.own_plant`).
     """
 
-    def __init__(self, scenario: Scenario, fmus: BuiltFmus, *, logging_on: bool = False, exogenous: str = "master"):
+    def __init__(self, scenario: Scenario, fmus: BuiltFmus, *, logging_on: bool = False, exogenous: str = "master",
+                 plant: OwnPlant | None = None):
         if exogenous not in EXOGENOUS:
             raise InputError("exogenous", f"unknown source {exogenous!r}; choose one of {', '.join(EXOGENOUS)}")
         if not isinstance(scenario, Scenario):
             raise InputError("scenario", f"expected a Scenario, got {type(scenario).__name__}")
-        self.scenario, self.fmus, self.exogenous = scenario, fmus, exogenous
+        self.scenario, self.fmus, self.exogenous, self.plant = scenario, fmus, exogenous, plant
         self.units = {}
+        paths = {**fmus.paths, **({"plant": plant.path} if plant is not None else {})}
         try:
             with deferred_interrupts():
-                for role, path in fmus.paths.items():
+                for role, path in paths.items():
                     if role != "exogenous" or exogenous == "fmu":
                         self.units[role] = Unit(path, role, logging_on=logging_on)
         except BaseException:  # an FMU that fails to load, or Ctrl-C: free the ones that did
@@ -133,7 +143,12 @@ class Master:
 
     def _connect(self) -> None:
         """Value references, buffers and gather indices for every connection of the wiring table."""
-        links = element_links(self.scenario)
+        names = None if self.plant is None else self.plant.names
+        # every output the loop has is read, also of the noise a plant of one's own does not take: the master's
+        # inputs fill the source's outputs whole
+        links = element_links(self.scenario, plant={**dict.fromkeys(self.plant.own_noise, None), **names}
+                              if names is not None else None)
+        plant_name = (lambda element: element) if names is None else names.__getitem__
         sources: dict[str, list[str]] = {}
         for start_role, start, _, _ in links:
             if start not in sources.setdefault(start_role, []):
@@ -153,7 +168,8 @@ class Master:
             self._reads[role] = (self.units[role].real_reader(elements), view)
         targets: dict[str, list[tuple[str, int]]] = {}
         for start_role, start, end_role, end in links:
-            targets.setdefault(end_role, []).append((end, position[(start_role, start)]))
+            if end is not None:  # None: a noise input the plant does not have
+                targets.setdefault(end_role, []).append((end, position[(start_role, start)]))
         for role, entries in targets.items():
             gather = np.array([index for _, index in entries])
             if np.array_equal(gather, np.arange(gather[0], gather[0] + gather.size)):
@@ -175,7 +191,7 @@ class Master:
         adaptive = CONTROLLER.variable("alarm_count").present(dimensions(self.scenario))
         self._counts = [(name, controller.integer_reader(name)) for name in ADAPTATION_COUNTS] if adaptive else []
         n = self.scenario.n
-        self._record = {"x": [position[("plant", f"x[{i}]")] for i in range(1, n + 1)],
+        self._record = {"x": [position[("plant", plant_name(f"x[{i}]"))] for i in range(1, n + 1)],
                         "xr": [position[("reference", f"xr[{i}]")] for i in range(1, n + 1)],
                         "u": [position[("controller", f"u[{k}]")] for k in range(1, self.scenario.plant.nu + 1)]}
         v_source = "controller" if self.scenario.worst_case else "exogenous"
@@ -183,6 +199,11 @@ class Master:
                    [element for element in sources["exogenous"] if element != "dW"])
         self._record["v"] = [position[(v_source, element)] for element in v_names]
         self._record["dW"] = position[("exogenous", "dW")] if "exogenous" in sources else None
+        # the noise a plant of one's own does not take is not what moved it: recorded as unknown (NaN)
+        own = set(() if self.plant is None else self.plant.own_noise)
+        offsets = {"v1": 0, "v2": self.scenario.plant.nv1}
+        self._unapplied = ("dW" in own, [offsets[base_name(element)] + int(element[3:-1]) - 1
+                                         for element in sorted(own) if element != "dW"])
 
     @deferred_interrupts()
     def reset(self, scenario: Scenario | None = None) -> None:
@@ -314,6 +335,10 @@ class Master:
         trajectory.x[0, steps], trajectory.xr[0, steps] = history[:, record_at["x"]], history[:, record_at["xr"]]
         trajectory.u[0, steps], trajectory.v[0, steps] = history[:, record_at["u"]], history[:, record_at["v"]]
         trajectory.dW[0, steps] = history[:, record_at["dW"]]
+        no_dW, no_v = self._unapplied
+        if no_dW:
+            trajectory.dW[0, steps] = np.nan
+        trajectory.v[0, steps, no_v] = np.nan
         if stop == times.size - 1:  # the final point
             self._read(self._order["read", False])
             trajectory.x[0, -1], trajectory.xr[0, -1] = outputs[record_at["x"]], outputs[record_at["xr"]]
@@ -350,13 +375,15 @@ class Master:
 @single_threaded
 def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = None, ordering: str = "gauss-seidel",
                      exogenous: str = "master", fork: bool = False, logging_on: bool = False,
-                     progress=None) -> Cosimulation:
+                     progress=None, plant: OwnPlant | None = None, parameters: dict | None = None) -> Cosimulation:
     """Co-simulate a scenario's four FMUs from t0 to Tf; optionally fork at T1.
 
     The fork saves every FMU's state at T1 and runs both continuations under
     the same noise: switching to stage 3 (the schedule) and staying in
     stage 2 (the controller's T1 moved past Tf). It reports the tracking error
-    ∫|e|² and RMS |e| of each on [T1, Tf].
+    ∫|e|² and RMS |e| of each on [T1, Tf]. When an FMU cannot save and restore
+    its state (a plant of one's own, say), the run goes on without the fork and
+    :attr:`Cosimulation.fork_note` says why.
 
     Parameters
     ----------
@@ -371,6 +398,10 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
     logging_on : bool
     progress : callable, optional
         Called with 1 after each step.
+    plant : OwnPlant, optional
+        A plant FMU of one's own in place of ``fmus``' StochasticPlant (:func:`~fmu_hinf.cosim.wiring.own_plant`).
+    parameters : dict, optional
+        Role → ``{name: value}`` set during initialization.
 
     Returns
     -------
@@ -386,11 +417,18 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
     >>> [(switch["time"], switch["stage"]) for switch in result.switches]
     [(0.0, 1), (1.0, 2), (3.0, 3)]
     """
-    with Master(scenario, fmus, logging_on=logging_on, exogenous=exogenous) as master:
-        master.initialize(seed)
+    with Master(scenario, fmus, logging_on=logging_on, exogenous=exogenous, plant=plant) as master:
+        master.initialize(seed, parameters)
         started = time.perf_counter()
         times = master.times
         k1 = int(np.searchsorted(times, scenario.T1))
+        stateless = [unit.path.name for unit in master.units.values() if not unit.can_save_state]
+        note = ""
+        if fork and stateless:
+            note = (f"no fork at T1: {', '.join(stateless)} cannot save and restore its FMU state "
+                    "(canGetAndSetFMUstate and canSerializeFMUstate)")
+            log.info("%s", note)
+            fork = False
         if not fork:
             trajectory, switches = master.run(ordering=ordering, progress=progress)
             forked = stay = None
@@ -411,8 +449,10 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
             forked = _fork_report(scenario, trajectory, stay, k1)
         wall = time.perf_counter() - started
         messages = [message for unit in master.units.values() for message in unit.messages]
+    own = None if plant is None else {"fmu": plant.path.name, "fmi": plant.fmi, "connect": dict(plant.names),
+                                      "own_noise": list(plant.own_noise)}
     return Cosimulation(scenario.name, master.seed, ordering, exogenous, trajectory, summary, switches, wall,
-                        times.size - 1, forked, messages, fmus.variant, stay, adaptation)
+                        times.size - 1, forked, messages, fmus.variant, stay, adaptation, own, note)
 
 
 def engine_agreement(scenario: Scenario, result: Cosimulation) -> dict:

@@ -115,4 +115,6 @@ def summary(result: Cosimulation, scenario: Scenario, files: dict | None = None)
         "warnings": [m.text for m in result.messages if m.status >= 1],
         **({"adaptation": {"log": result.adaptation, **engine_agreement(scenario, result)}}
            if scenario.adaptation.enabled else {}),
+        **({"plant": result.plant} if result.plant is not None else {}),
+        **({"fork_note": result.fork_note} if result.fork_note else {}),
     }

@@ -413,6 +413,12 @@ class Unit:
         self.close()
 
     # -- state ------------------------------------------------------------------------
+    @property
+    def can_save_state(self) -> bool:
+        """Whether the FMU says it can get, set and serialise its state (what :meth:`save_state` needs)."""
+        co = self.description.coSimulation
+        return bool(co.canGetAndSetFMUstate and co.canSerializeFMUstate)
+
     def save_state(self) -> bytes:
         """The FMU state, serialised."""
         get, size_of, serialize, _, _, free = _STATE_FUNCTIONS[self.fmi]
