@@ -54,10 +54,14 @@ def dask_cluster(tmp_path_factory):
             client.wait_for_workers(2, timeout=120)
         yield address
     finally:
+        # the workers first, while the scheduler they say goodbye to is still there
         for process in reversed(processes):
             process.terminate()
-        for process in processes:
-            process.wait(timeout=60)
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(timeout=30)
 
 
 def executed(address) -> dict:
@@ -77,6 +81,17 @@ def test_the_cluster_run_equals_the_one_process_run_bit_for_bit(dask_cluster, sc
     assert_identical(run, reference)
     after = executed(dask_cluster)
     assert all(after[worker] > before[worker] for worker in after) and len(after) == 2, (before, after)
+
+
+@pytest.mark.slow
+def test_the_numpy_engine_on_the_cluster_gives_the_first_chunks_design_to_the_others_as_in_one_process(
+        dask_cluster, scenarios):
+    from fmu_hinf.core.signals import parse_signal
+    scenario = scenarios["example1"]
+    worst = scenario.replace(disturbances={name: parse_signal(name, "worst-case", signal.size)
+                                           for name, signal in scenario.disturbances.items()})
+    reference = run_monte_carlo(worst, 60, chunk=15)  # the worst case runs on the numpy engine
+    assert_identical(run_monte_carlo_on_cluster(worst, 60, chunk=15, scheduler=dask_cluster), reference)
 
 
 @pytest.mark.slow
