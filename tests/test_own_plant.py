@@ -102,7 +102,7 @@ def test_a_plant_without_fmu_state_runs_without_the_fork_and_says_so(built_nativ
     assert capsys.readouterr().err == ""  # --json keeps stderr quiet: the note is in the summary
 
 
-def test_what_your_plant_lacks_is_named_with_the_connect_that_maps_it(built_native, tmp_path, capsys):
+def test_what_your_plant_lacks_is_named_with_the_connect_that_maps_it(built_native, scenarios, tmp_path, capsys):
     mine = renamed_plant(built_native["example2", 2]["plant"], tmp_path / "MyPlant.fmu", RENAMES)
     fmus = ["--native", "--fmus", str(built_native["example2", 2].folder)]
     assert main(["run", "example2", *fmus, "--plant", str(mine), "--connect", "x[1]=position1"]) == 2
@@ -117,7 +117,7 @@ def test_what_your_plant_lacks_is_named_with_the_connect_that_maps_it(built_nati
     assert "give it with --plant" in capsys.readouterr().err
     (tmp_path / "plant.txt").write_text("not an FMU")
     with pytest.raises(InputError, match="plant: plant.txt is not an FMU"):
-        own_plant(None, tmp_path / "plant.txt")
+        own_plant(scenarios["example2"], tmp_path / "plant.txt")
 
 
 def rewritten(source, target, edits=None, drop=()):
