@@ -81,13 +81,13 @@ def run_cli(*arguments, cwd):
                           text=True, timeout=600)
 
 
-def test_fmu_hinf_run_writes_csv_json_and_five_figures(built, scenarios, tmp_path):
+def test_fmu_hinf_run_writes_csv_json_and_six_figures(built, scenarios, tmp_path):
     result = run_cli("run", "example1", "--fmus", str(built["example1"].folder), "--json", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     folder = tmp_path / "results" / "example1"
-    assert sorted(p.name for p in folder.glob("*.png")) == ["control.png", "disturbances.png", "error.png",
-                                                             "fork.png", "states.png"]
+    assert sorted(p.name for p in folder.glob("*.png")) == ["certificates.png", "control.png", "disturbances.png",
+                                                             "error.png", "fork.png", "states.png"]
     assert json.loads((folder / "summary.json").read_text())["fork"] == summary["fork"]
     table = read_csv(folder / "trajectory.csv")
     scenario = scenarios["example1"]
