@@ -32,13 +32,17 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import InputError
+from .estimation import gram_rank, one_step_transition
+from .messages import CALIBRATION_SIZE, RANK_LIMIT, RELEARN_DIFFERENCES, UNIT_INTERVAL
+from .settings import NUMERICS
+from .streams import plain_generator
 from .validation import as_count, as_matrix, as_number, as_positive, as_square, as_vector
 
-THRESHOLD_DRAWS = 400_000
+THRESHOLD_DRAWS = NUMERICS.threshold_draws
 """Simulated windows behind a threshold: the false-alarm rate it gives is within about ±1.6 % of the
 asked one (relative, one standard error) at 0.01."""
 
-THRESHOLD_SEED = 20251215
+THRESHOLD_SEED = NUMERICS.threshold_seed
 """The fixed seed of the threshold's simulation, so that every executor computes the same threshold."""
 
 
@@ -133,13 +137,13 @@ class AdaptationOptions:
                 raise InputError(f"adaptation.{name}", f"must be true or false, got {getattr(self, name)!r}")
         alpha = as_number("adaptation.false_alarm", self.false_alarm)
         if not 0 < alpha < 1:
-            raise InputError("adaptation.false_alarm", f"must lie in (0, 1), got {alpha:g}")
+            raise InputError("adaptation.false_alarm", UNIT_INTERVAL % alpha)
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen dataclass)
         set_("false_alarm", alpha)
         set_("window", as_count("adaptation.window", self.window))
-        set_("calibration", as_count("adaptation.calibration", self.calibration, minimum=3))
+        set_("calibration", as_count("adaptation.calibration", self.calibration, minimum=NUMERICS.min_calibration))
         if self.samples is not None:
-            set_("samples", as_count("adaptation.samples", self.samples, minimum=2))
+            set_("samples", as_count("adaptation.samples", self.samples, minimum=NUMERICS.min_relearn_samples))
         if self.min_rank is not None:
             set_("min_rank", as_count("adaptation.min_rank", self.min_rank))
         if self.period is not None:
@@ -173,20 +177,19 @@ class AdaptationOptions:
     def check(self, n: int) -> None:
         """Refuse, by field, resolved options that cannot work for n states."""
         if self.calibration <= n + 1:
-            raise InputError("adaptation.calibration", f"must exceed n + 1 = {n + 1} so that the residual covariance "
-                                                       f"is invertible, got {self.calibration}")
+            raise InputError("adaptation.calibration", CALIBRATION_SIZE % (n + 1, self.calibration))
         if self.min_rank > n:
-            raise InputError("adaptation.min_rank", f"must be at most n = {n}, got {self.min_rank}")
+            raise InputError("adaptation.min_rank", RANK_LIMIT % (n, self.min_rank))
         if self.samples - 1 < self.min_rank:
-            raise InputError("adaptation.samples", f"{self.samples} samples give {self.samples - 1} differences, "
-                                                   f"fewer than min_rank = {self.min_rank}")
+            raise InputError("adaptation.samples", RELEARN_DIFFERENCES % (self.samples, self.samples - 1,
+                                                                           self.min_rank))
 
     def threshold(self, n: int) -> float:
         """The detector's threshold for n states (see :func:`detection_threshold`)."""
         return detection_threshold(n, self.calibration, self.window, self.false_alarm)
 
 
-ROUNDING_FLOOR = 1e-9
+ROUNDING_FLOOR = NUMERICS.rounding_floor
 """Residuals below this fraction of the reference's size count as rounding: the covariance the detector
 standardises with is at least ``(ROUNDING_FLOOR · |xr|)²`` in every direction. A reference without noise
 (residuals of rounding only) then raises no alarm until its model is wrong by more than that."""
@@ -233,10 +236,25 @@ def detection_threshold(n: int, calibration: int, window: int, false_alarm: floa
     detector can afford, the χ² quantile would raise false alarms several times as often as asked.
     """
     n, calibration, window = int(n), int(calibration), int(window)
-    generator = np.random.Generator(np.random.PCG64(THRESHOLD_SEED))
+    generator = plain_generator(THRESHOLD_SEED)
     chunk = max(1, min(THRESHOLD_DRAWS, 4_000_000 // ((calibration + window) * n)))
     values = []
     for first in range(0, THRESHOLD_DRAWS, chunk):
         draws = generator.standard_normal((min(chunk, THRESHOLD_DRAWS - first), calibration + window, n))
         values.append(window_statistics(draws[:, :calibration], draws[:, calibration:]))
     return float(np.quantile(np.concatenate(values), 1.0 - float(false_alarm)))
+
+
+def window_fit(samples) -> tuple[np.ndarray, int]:
+    """Φ̂ of a window of samples (columns, ``n × S``) and the rank of the Gram matrix ``X₋X₋'`` of all but its
+    last: what an adapting controller checks (``min_rank``) before it re-designs on a fresh window, and then
+    predicts with (see :func:`~fmu_hinf.core.estimation.one_step_transition`).
+
+    Examples
+    --------
+    >>> Phi, rank = window_fit(np.array([[1.0, 0.5, 0.25], [2.0, 1.0, 0.5]]))   # one direction only
+    >>> rank, bool(np.allclose(Phi @ [1.0, 2.0], [0.5, 1.0]))
+    (1, True)
+    """
+    samples = np.asarray(samples, dtype=float)
+    return one_step_transition(samples), gram_rank(samples[:, :-1])

@@ -14,6 +14,8 @@ everything the package raises on purpose. Below it:
 
 from __future__ import annotations
 
+from .messages import FIELD_REASON
+
 
 class FmuHinfError(Exception):
     """Root of every exception fmu-hinf raises on purpose."""
@@ -39,7 +41,7 @@ class InputError(FmuHinfError, ValueError):
     def __init__(self, field: str, reason: str):
         self.field = field
         self.reason = reason
-        super().__init__(f"{field}: {reason}")
+        super().__init__(FIELD_REASON % (field, reason))
 
     def __reduce__(self):  # keep the two-argument form picklable (dask, multiprocessing)
         return (type(self), (self.field, self.reason))
@@ -73,7 +75,7 @@ class CertificateError(NumericalError):
     def __init__(self, field: str, reason: str):
         self.field = field
         self.reason = reason
-        super().__init__(f"{field}: {reason}")
+        super().__init__(FIELD_REASON % (field, reason))
 
     def __reduce__(self):
         return (type(self), (self.field, self.reason))

@@ -76,10 +76,17 @@ def _checked_samples(times, samples) -> tuple[np.ndarray, np.ndarray]:
     return times, samples
 
 
+def gram_rank(head: np.ndarray, singular: np.ndarray | None = None) -> int:
+    """The numerical rank of ``X X'`` for samples X (columns): the singular values of X above
+    ``ε · max(X.shape) · σ_max``, NumPy's ``lstsq`` cut-off (``singular``: X's, when known)."""
+    singular = np.linalg.svd(head, compute_uv=False) if singular is None else singular
+    return int(np.sum(singular > singular[0] * max(head.shape) * np.finfo(float).eps))
+
+
 def _gram_diagnostics(head: np.ndarray, samples: np.ndarray) -> tuple[int, float, np.ndarray, np.ndarray]:
     """Rank and condition of ``Xr Xr'`` (first N samples) and both pseudo-inverses of it."""
     singular = np.linalg.svd(head, compute_uv=False)
-    rank = int(np.sum(singular > singular[0] * max(head.shape) * np.finfo(float).eps))
+    rank = gram_rank(head, singular)
     condition = float((singular[0] / singular[-1]) ** 2) if singular[-1] > 0 else float("inf")
     return rank, condition, np.linalg.pinv(head @ head.T), np.linalg.pinv(samples @ samples.T)
 

@@ -6,7 +6,7 @@ which Python's ``%`` operator fills the same way; the native build generates ``m
 
 Examples
 --------
->>> LATE_SAMPLE % (1, 0.05, 0.06, 0.01)[:48]
+>>> (LATE_SAMPLE % (1, 0.05, 0.06, 0.01))[:52]
 'sample of xr taken late: sample 1 is due at t = 0.05'
 """
 
@@ -50,10 +50,55 @@ NOT_A_VALUE = "%s = %g rejected: values must be finite and at most %g in magnitu
 NOT_A_CODE = "%s = %d rejected: choose one of %s"
 """An option's code outside its choices: (element, code, the choices)."""
 
+FIELD_REASON = "%s: %s"
+"""A refusal of input names its field first: (field, reason) — every :class:`~fmu_hinf.core.errors.InputError`."""
+
+REJECTED = "%s = %g rejected: %s"
+"""A parameter value an FMU refuses: (parameter, value, why — a field and its reason)."""
+
+AT_LEAST = "must be at least %d%s, got %d"
+"""A count below its minimum: (minimum, why there is one — empty or " (...)", the count)."""
+
+SIGNED = "must be %s 0, got %g"
+"""A number on the wrong side of 0: (">" or "≥", the number)."""
+
+UNIT_INTERVAL = "must lie in (0, 1), got %g"
+"""A probability or a fraction outside (0, 1): (the value)."""
+
+CALIBRATION_SIZE = "must exceed n + 1 = %d so that the residual covariance is invertible, got %d"
+"""The detector's calibration for n states: (n + 1, the calibration)."""
+
+RANK_LIMIT = "must be at most n = %d, got %d"
+"""A rank asked of n-dimensional samples: (n, the rank)."""
+
+RELEARN_DIFFERENCES = "%d samples give %d differences, fewer than min_rank = %d"
+"""A fresh window too short for the rank a re-design needs: (samples, differences, min_rank)."""
+
+GIVEN_GAINS_ADAPTING = "use_given_gains = true rejected: an adapting controller designs its own gains"
+"""An adapting controller told to use precomputed gains."""
+
+NATIVE_DETECTOR_LIMIT = ("the native controller keeps at most %d of them, got %d; use the Python-source FMUs for "
+                         "more")
+"""A calibration, test window or fresh window beyond what a native adapting controller holds: (limit, value)."""
+
+FRESH_RANK = "the fresh window has rank %d < min_rank = %d"
+"""A re-design refused because its samples do not span enough directions: (rank, min_rank)."""
+
+CERTIFICATE_FAILED = "the %s certificate failed"
+"""A re-design refused because a certificate did not pass: (which: "Theorem 3", ...)."""
+
+CHANGE_ORDER = "change_times[%d] = %g rejected: the changes must come after tN = %g, in increasing order"
+"""A reference change out of order: (its index, 1-based, its time, tN)."""
+
 MESSAGES = {"OUTPUT_SET": OUTPUT_SET, "FIXED_SET": FIXED_SET, "NOT_A_VALUE": NOT_A_VALUE, "NOT_A_CODE": NOT_A_CODE,
             "LATE_SAMPLE": LATE_SAMPLE, "NOT_FINITE_OUTPUT": NOT_FINITE_OUTPUT, "STEP_VARIANCE": STEP_VARIANCE,
             "INFEASIBLE_THEOREM2": INFEASIBLE_THEOREM2, "INFEASIBLE_THEOREM3": INFEASIBLE_THEOREM3,
-            "BOTH_STAGES": BOTH_STAGES, "NO_LEVEL": NO_LEVEL}
+            "BOTH_STAGES": BOTH_STAGES, "NO_LEVEL": NO_LEVEL, "FIELD_REASON": FIELD_REASON, "REJECTED": REJECTED,
+            "AT_LEAST": AT_LEAST, "SIGNED": SIGNED, "UNIT_INTERVAL": UNIT_INTERVAL,
+            "CALIBRATION_SIZE": CALIBRATION_SIZE, "RANK_LIMIT": RANK_LIMIT,
+            "RELEARN_DIFFERENCES": RELEARN_DIFFERENCES, "GIVEN_GAINS_ADAPTING": GIVEN_GAINS_ADAPTING,
+            "NATIVE_DETECTOR_LIMIT": NATIVE_DETECTOR_LIMIT, "FRESH_RANK": FRESH_RANK,
+            "CERTIFICATE_FAILED": CERTIFICATE_FAILED, "CHANGE_ORDER": CHANGE_ORDER}
 """Every shared message by its C name."""
 
 

@@ -73,6 +73,18 @@ class NumericalSettings:
     # -- sizes -----------------------------------------------------------------------------------
     native_state_limit: int = _setting(64, "the largest plant state dimension n a native FMU is built for "
                                            "(its controller's augmented system is 2n)")
+    # -- the change detector of an adapting controller -------------------------------------------
+    threshold_draws: int = _setting(400_000, "simulated windows behind a detection threshold: the false-alarm "
+                                             "rate it gives is within about 1.6 % (relative) of the asked one at "
+                                             "0.01")
+    threshold_seed: int = _setting(20251215, "the seed of PCG64 that simulates a detection threshold, so that "
+                                             "every executor and FMU computes the same one")
+    rounding_floor: float = _setting(1e-9, "residuals below this fraction of the reference's size count as "
+                                           "rounding (the detector's covariance is at least its square)")
+    min_calibration: int = _setting(3, "the fewest residuals a calibration of the detector takes")
+    min_relearn_samples: int = _setting(2, "the fewest fresh samples a re-learning takes (one difference)")
+    native_detector_limit: int = _setting(256, "the most calibration residuals, residuals per test window, or "
+                                               "fresh samples a native adapting controller keeps")
 
     def items(self):
         """(name, value, meaning) of every setting, in the table's order."""

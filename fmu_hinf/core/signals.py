@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
+from .messages import UNIT_INTERVAL
 from .streams import DISTURBANCE, path_generator
 from .validation import as_increasing, as_matrix, as_number, as_positive, as_vector
 
@@ -223,7 +224,7 @@ def parse_signal(name: str, spec, size: int) -> Signal:
         elif key == "duty":
             duty = as_positive(where(key), params[key])
             if duty >= 1:
-                raise InputError(where(key), f"must lie in (0, 1), got {duty}")
+                raise InputError(where(key), UNIT_INTERVAL % duty)
             params[key] = duty
         elif key == "time":
             params[key] = as_number(where(key), params[key])

@@ -21,6 +21,12 @@ DISTURBANCE = {"v1": 1, "v2": 2, "v3": 3}
 """Stream purposes of the band-limited noise disturbances."""
 
 
+def plain_generator(seed: int) -> np.random.Generator:
+    """The generator of a bare seed, ``PCG64(seed)``: ``SeedSequence(seed)`` with no spawn key (what simulates
+    the change detector's threshold, :func:`fmu_hinf.core.adaptation.detection_threshold`)."""
+    return np.random.Generator(np.random.PCG64(int(seed)))
+
+
 def path_generator(seed: int, purpose: int, path: int) -> np.random.Generator:
     """The generator of one purpose on one path: ``SeedSequence(seed, spawn_key=(purpose, path))``."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed), spawn_key=(int(purpose), int(path)))))

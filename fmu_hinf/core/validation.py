@@ -12,6 +12,7 @@ import os
 import numpy as np
 
 from .errors import InputError
+from .messages import AT_LEAST, SIGNED
 from .settings import NUMERICS
 
 LARGEST = NUMERICS.largest_value
@@ -99,7 +100,7 @@ def as_positive(field: str, value, *, allow_zero: bool = False) -> float:
     """Return ``value`` as a finite float that is > 0 (or ≥ 0)."""
     number = as_number(field, value)
     if number < 0 or (number == 0 and not allow_zero):
-        raise InputError(field, f"must be {'≥' if allow_zero else '>'} 0, got {number}")
+        raise InputError(field, SIGNED % ("≥" if allow_zero else ">", number))
     return number
 
 
@@ -108,7 +109,7 @@ def as_count(field: str, value, minimum: int = 1, why: str = "") -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise InputError(field, f"expected a whole number, got {value!r}")
     if value < minimum:
-        raise InputError(field, f"must be at least {minimum}{f' ({why})' if why else ''}, got {value}")
+        raise InputError(field, AT_LEAST % (minimum, f" ({why})" if why else "", value))
     return int(value)
 
 

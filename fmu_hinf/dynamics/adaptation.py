@@ -17,17 +17,18 @@ path's gains in force; while re-learning the last certified gains stay (see ``do
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 
-from ..core.adaptation import CALIBRATING, MONITORING, RELEARNING, ROUNDING_FLOOR, AdaptationOptions, window_statistics
-from ..core.errors import EstimationWarning, InputError, NumericalError
-from ..core.estimation import estimate, one_step_transition
+from ..core.adaptation import (CALIBRATING, MONITORING, RELEARNING, ROUNDING_FLOOR, AdaptationOptions, window_fit,
+                               window_statistics)
+from ..core.errors import InputError, NumericalError
+from ..core.estimation import one_step_transition
 from ..core.grid import same_time, time_tolerance
-from ..synthesis.pipeline import design_from_estimate
+from ..core.messages import CERTIFICATE_FAILED, FRESH_RANK
+from ..synthesis.pipeline import design_from_samples
 from .law import batch_control
 
 
@@ -172,24 +173,21 @@ class Adaptation:
     def _redesign(self, path: int, t: float, x: np.ndarray, xr: np.ndarray, stage: int) -> None:
         controller, options = self.controller, self.options
         times, samples = self.fresh_times[path].copy(), self.fresh[path].T.copy()
+        # the rank comes first: a window that min_rank refuses is not estimated (the native controller's order)
+        Phi, rank = window_fit(samples)
         reason, design = None, None
-        try:
-            with warnings.catch_warnings(record=True) as said:
-                warnings.simplefilter("always", EstimationWarning)
-                fresh = estimate(times, samples, controller.options.estimator)
-            if fresh.rank < options.min_rank:
-                reason = f"the fresh window has rank {fresh.rank} < min_rank = {options.min_rank}"
-            else:
-                for warning in said:  # a window of less than full rank that min_rank accepts still says so
-                    warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
-                design = design_from_estimate(fresh, controller.plant, controller.B3, controller.Q, controller.R,
-                                              controller.rho, controller.options)
+        if rank < options.min_rank:
+            reason = FRESH_RANK % (rank, options.min_rank)
+        else:
+            try:  # Theorem 1 on the fresh window (a window of less than full rank that min_rank accepts warns)
+                design = design_from_samples(controller.plant, controller.B3, controller.Q, controller.R,
+                                             controller.rho, times, samples, controller.options, with_rho_min=False)
                 failed = [name for name, stage_design in (("Theorem 2", design.stage2), ("Theorem 3", design.stage3))
                           if not stage_design.certificate.passed]
                 if failed:
-                    reason = f"the {' and '.join(failed)} certificate failed"
-        except (InputError, NumericalError) as exc:
-            reason = str(exc)
+                    reason = CERTIFICATE_FAILED % " and ".join(failed)
+            except (InputError, NumericalError) as exc:
+                reason = str(exc)
         if reason is None:
             K2, K3 = self.gains(t)
             self.K2_from[path], self.K3_from[path], self.blend_start[path] = K2[path], K3[path], t
@@ -205,7 +203,7 @@ class Adaptation:
         else:
             self.refusals[path] += 1
             self.events.append(Event(path, float(t), "refused", {"reason": reason}))
-        self.Phi[path] = one_step_transition(samples)
+        self.Phi[path] = Phi
         self.mode[path], self.calibrated[path], self.tests[path] = CALIBRATING, 0, 0
 
     def _law(self, stage: int, path: int, x: np.ndarray, xr: np.ndarray, which: str = "") -> np.ndarray:

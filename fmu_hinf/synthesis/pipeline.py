@@ -196,8 +196,8 @@ def _designed(est: Estimate, plant: Plant, B3, Q, R, rho: float, options: Design
 @single_threaded
 def design_from_estimate(est: Estimate, plant: Plant, B3, Q, R, rho: float,
                          options: DesignOptions | None = None) -> Design:
-    """Design both gains on the augmented system of an estimate already made (an adapting controller checks
-    the estimate's rank before it designs)."""
+    """Design both gains on the augmented system of an estimate already made (an oracle's known Ar:
+    :func:`design_for_reference`)."""
     return _designed(est, plant, B3, Q, R, as_positive("rho", rho), options or DesignOptions(), False, {})
 
 

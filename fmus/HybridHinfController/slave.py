@@ -7,6 +7,7 @@ import numpy as np
 import fmu_hinf.synthesis.lmi  # noqa: F401  (the LMI route; cvxpy itself is imported only when it runs)
 from fmu_hinf.core.adaptation import AdaptationOptions
 from fmu_hinf.core.errors import InputError
+from fmu_hinf.core.messages import GIVEN_GAINS_ADAPTING, REJECTED
 from fmu_hinf.core.options import ESTIMATOR, METHOD, THEOREM3, DesignOptions
 from fmu_hinf.core.systems import Plant
 from fmu_hinf.dynamics.adaptation import Adaptation
@@ -40,7 +41,7 @@ class HybridHinfController(GuardedSlave):
             try:
                 self.adaptation_options({**self.values, variable.name: value})
             except InputError as error:
-                raise Rejected(f"{variable.name} = {value} rejected: {error}") from None
+                raise Rejected(REJECTED % (variable.name, value, error)) from None
 
     def after_set(self, variable, index):
         if variable.causality == "input":
@@ -84,7 +85,7 @@ class HybridHinfController(GuardedSlave):
         if "false_alarm" not in v:
             return None
         if bool(v["use_given_gains"]):
-            raise Rejected("use_given_gains = true rejected: an adapting controller designs its own gains")
+            raise Rejected(GIVEN_GAINS_ADAPTING)
         times = v["t_obs"]
         options = AdaptationOptions(enabled=True, **{field: np.asarray(v[name]).item()
                                                      for name, field in ADAPTATION_FIELDS.items()})

@@ -3,6 +3,7 @@ switches to new dynamics (and states) at the scenario's change times."""
 
 import numpy as np
 
+from fmu_hinf.core.messages import CHANGE_ORDER
 from fmu_hinf.dynamics.sde import ReferenceSchedule
 from fmu_hinf.fmu.interface import REFERENCE
 from fmu_hinf.fmu.slave import GuardedSlave, Rejected
@@ -17,10 +18,10 @@ class ReferenceTrajectory(GuardedSlave):
         v = self.values
         times, Ar, B3, resets = [], [v["Ar"].copy()], [v["B3"].copy()], []
         if "change_times" in v:  # the FMU of a scenario whose reference changes
-            times = v["change_times"].copy()
-            if np.any(np.diff(times) <= 0) or (times.size and times[0] <= v["t_obs"][-1]):
-                raise Rejected(f"change_times = {times.tolist()} rejected: the changes must come after tN = "
-                               f"{v['t_obs'][-1]:g}, in increasing order")
+            times, tN = v["change_times"].copy(), float(v["t_obs"][-1])
+            for index, time in enumerate(times):  # the first out of order, named as the native FMU names it
+                if not time > (tN if index == 0 else times[index - 1]):
+                    raise Rejected(CHANGE_ORDER % (index + 1, time, tN))
             Ar += list(v["Ar_changes"].copy())
             B3 += list(v["B3_changes"].copy())
             resets = [state.copy() if reset else None for reset, state in zip(v["reset_changes"], v["xr_changes"])]
