@@ -14,8 +14,8 @@ import numpy as np
 
 from fmu_hinf.fmu import native
 
-SOURCES = ("linalg.c", "riccati.c", "synthesis.c", "timegrid.c", "streams.c", "signals.c")
-HEADERS = ("linalg.h", "riccati.h", "synthesis.h", "timegrid.h", "streams.h", "signals.h")
+SOURCES = ("linalg.c", "riccati.c", "synthesis.c", "timegrid.c", "streams.c", "signals.c", "detector.c")
+HEADERS = ("linalg.h", "riccati.h", "synthesis.h", "timegrid.h", "streams.h", "signals.h", "detector.h")
 HARNESS = Path(__file__).parent / "native" / "harness.c"
 LA_OK, LA_SINGULAR, LA_NOT_CONVERGED, LA_NO_MEMORY, LA_DOMAIN = range(5)
 DESIGN_OK = 0
@@ -47,7 +47,7 @@ class DesignResult(ctypes.Structure):
     _fields_ = ([(name, _D) for name in DESIGN_ARRAYS]
                 + [(name, ctypes.c_double) for name in ("cert2_max_eig", "cert3_max_eig", "cert2_min_eig_M",
                                                         "cert3_min_eig_M", "rho_K3")]
-                + [("rank_deficient", ctypes.c_int)])
+                + [("rank_deficient", ctypes.c_int), ("cert3_passed", ctypes.c_int)])
 
 
 def _pointer(array: np.ndarray):
@@ -70,6 +70,7 @@ class Numerics:
         native.compile_binary(folder, [*SOURCES, HARNESS.name], library, flags=flags)
         self.lib = ctypes.CDLL(str(library))
         self.lib.harness_normals.argtypes = [ctypes.c_uint64, ctypes.c_uint64, ctypes.c_uint64, _D, ctypes.c_size_t]
+        self.lib.harness_plain_normals.argtypes = [ctypes.c_uint64, _D, ctypes.c_size_t]
         self._keep: list[np.ndarray] = []
 
     def _in(self, array) -> np.ndarray:
@@ -173,6 +174,34 @@ class Numerics:
         out = np.empty(count)
         self.lib.harness_normals(seed, purpose, path, _pointer(out), count)
         return out
+
+    def plain_normals(self, seed: int, count: int) -> np.ndarray:
+        out = np.empty(count)
+        self.lib.harness_plain_normals(seed, _pointer(out), count)
+        return out
+
+    # -- detector.h -------------------------------------------------------------------
+    def window_fit(self, samples):
+        """detector_fit on samples given as numpy's window_fit takes them (n × S, one column each): (status, Φ̂, rank)."""
+        rows = self._in(np.asarray(samples, dtype=float).T)
+        n = rows.shape[1]
+        Phi, rank = np.zeros((n, n)), ctypes.c_int()
+        status = self.lib.detector_fit(n, rows.shape[0], _pointer(rows), _pointer(Phi), ctypes.byref(rank))
+        return status, Phi, rank.value
+
+    def window_statistic(self, calibration, window, floor: float = 0.0):
+        """detector_statistic on one window: calibration (M, n), window (w, n); (status, T)."""
+        calibration, window = self._in(calibration), self._in(window)
+        value = ctypes.c_double()
+        status = self.lib.detector_statistic(calibration.shape[1], calibration.shape[0], _pointer(calibration),
+                                             window.shape[0], _pointer(window), ctypes.c_double(floor),
+                                             ctypes.byref(value))
+        return status, value.value
+
+    def detection_threshold(self, n: int, calibration: int, window: int, false_alarm: float):
+        value = ctypes.c_double()
+        status = self.lib.detector_threshold(n, calibration, window, ctypes.c_double(false_alarm), ctypes.byref(value))
+        return status, value.value
 
     def grid(self, times, T1: float, Tf: float, h: float) -> np.ndarray:
         times = self._in(times)

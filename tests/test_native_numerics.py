@@ -12,9 +12,10 @@ from hypothesis import strategies as st
 
 from conftest import EXAMPLES, random_stable
 from native_numerics import DESIGN_OK, LA_DOMAIN, LA_OK, LA_SINGULAR, Numerics
+from fmu_hinf.core.adaptation import THRESHOLD_SEED, detection_threshold, window_fit, window_statistics
 from fmu_hinf.core.errors import InputError
 from fmu_hinf.core.grid import communication_grid
-from fmu_hinf.core.streams import BROWNIAN, DISTURBANCE, path_generator
+from fmu_hinf.core.streams import BROWNIAN, DISTURBANCE, path_generator, plain_generator
 from fmu_hinf.synthesis.lyapunov import mean_square_stable, solve_generalized_lyapunov
 from fmu_hinf.synthesis.pipeline import design_scenario
 from fmu_hinf.synthesis.riccati import find_fold
@@ -287,3 +288,51 @@ def test_the_native_grid_is_the_python_grid(numerics, scenarios, name, h):
     s = scenarios[name]
     h = s.h if h is None else h
     assert np.array_equal(numerics.grid(s.times, s.T1, s.Tf, h), communication_grid(s.times, s.T1, s.Tf, h))
+
+
+@pytest.mark.parametrize("seed", [0, THRESHOLD_SEED, 2**63 + 5])
+def test_a_plain_seed_draws_numpys_pcg64_of_it(numerics, seed):
+    # PCG64(seed): the SeedSequence of the seed alone, no spawn key (the detector's threshold simulation)
+    assert np.array_equal(numerics.plain_normals(seed, 200_000), plain_generator(seed).standard_normal(200_000))
+
+
+# -- the change detector (detector.h) ----------------------------------------------------------------------
+@pytest.mark.parametrize("n, count, rank", [(1, 4, 1), (3, 6, 3), (3, 6, 1), (4, 3, 2), (6, 21, 6)])
+def test_the_window_fit_and_its_rank_are_numpys(numerics, n, count, rank):
+    # full rank, a window along one direction of R^3, and fewer differences than states (count - 1 < n)
+    rng = np.random.default_rng(100 * n + count)
+    samples = rng.standard_normal((n, rank)) @ rng.standard_normal((rank, count))
+    status, Phi, native_rank = numerics.window_fit(samples)
+    reference, python_rank = window_fit(samples)
+    assert status == 0 and native_rank == python_rank == rank
+    assert np.abs(Phi - reference).max() <= 1e-12 * max(1.0, np.abs(reference).max())
+
+
+@pytest.mark.parametrize("n, calibration, window", [(1, 20, 4), (3, 12, 2), (6, 20, 4)])
+def test_the_window_statistic_is_numpys(numerics, n, calibration, window):
+    # NumPy sums pairwise where the C sums in order: they agree to rounding times the condition of S and the
+    # residuals' offset over their spread (the mean cancels it), and where S is singular (one direction) both give a statistic beyond any threshold
+    rng = np.random.default_rng(n)
+    for scale, floor, directions in ((1.0, 0.0, n), (1e-6, 1e-20, n), (3.0, 0.0, 1)):
+        mix = rng.standard_normal((directions, n))
+        residuals = scale * rng.standard_normal((calibration, directions)) @ mix + 2.0
+        tested = scale * rng.standard_normal((window, n)) + 2.0
+        status, value = numerics.window_statistic(residuals, tested, floor)
+        reference = float(window_statistics(residuals, tested, floor))
+        assert status == 0
+        if directions < n:
+            assert min(value, reference) > 1e12 and value == pytest.approx(reference, rel=1e-2)
+        else:
+            condition = np.linalg.cond(np.cov(residuals.T).reshape(n, n))
+            assert value == pytest.approx(reference, rel=100 * EPS * n * condition * (1 + 2.0 / scale))
+
+
+def test_a_window_statistic_with_no_spread_and_no_floor_is_singular(numerics):
+    assert numerics.window_statistic(np.zeros((20, 2)), np.ones((4, 2)))[0] == 1  # DETECTOR_SINGULAR
+
+
+@pytest.mark.parametrize("n, calibration, window, false_alarm", [(1, 20, 4, 0.01), (2, 20, 2, 0.001)])
+def test_the_threshold_is_numpys_simulation_of_it(numerics, n, calibration, window, false_alarm):
+    # the same normals in the same order: the statistics agree to rounding, so do their order statistics
+    status, value = numerics.detection_threshold(n, calibration, window, false_alarm)
+    assert status == 0 and value == pytest.approx(detection_threshold(n, calibration, window, false_alarm), rel=1e-12)

@@ -46,10 +46,11 @@ NUMERICS_SOURCES = {
     "plant": (),
     "reference": ("linalg.c", "timegrid.c"),
     "exogenous": ("timegrid.c", "streams.c", "signals.c"),
-    "controller": ("linalg.c", "riccati.c", "synthesis.c", "timegrid.c"),
+    # the change detector simulates its threshold from the streams when a host changes the options it depends on
+    "controller": ("linalg.c", "riccati.c", "synthesis.c", "timegrid.c", "streams.c", "detector.c"),
 }
 """The C sources of ``fmus/numerics`` each model needs."""
-NUMERICS_HEADERS = ("linalg.h", "riccati.h", "synthesis.h", "timegrid.h", "streams.h", "signals.h")
+NUMERICS_HEADERS = ("linalg.h", "riccati.h", "synthesis.h", "timegrid.h", "streams.h", "signals.h", "detector.h")
 PLUMBING_SOURCES = {2: ("fmi2.c", "instance.c"), 3: ("fmi3.c", "instance.c")}
 """The C sources of ``fmus/fmi`` an FMU of each FMI version compiles."""
 PLUMBING_HEADERS = ("instance.h",)
@@ -414,6 +415,7 @@ def write_sources(role: str, scenario, fmi: int, folder: Path, token: str) -> li
     (folder / "variables.c").write_text(variables_source(slots, starts), encoding="utf-8")
     if role == "exogenous":
         (folder / "resources.c").write_text(resources_source(scenario), encoding="utf-8")
+    if "streams.c" in NUMERICS_SOURCES[role]:
         (folder / "ziggurat.h").write_text(ziggurat_header(), encoding="utf-8")
     return source_files(role, fmi)
 
@@ -509,6 +511,7 @@ def native_digest(role: str, config: dict, fmi: int) -> str:
     interface = INTERFACES[role]
     files = [folder / interface.model_identifier / name for name in ("model.c", "model.h")]
     files += shared_sources(role, fmi)
-    generated = "".join(generated_headers().values()) + (ziggurat_header() if role == "exogenous" else "")
+    generated = "".join(generated_headers().values()) + (ziggurat_header() if "streams.c" in NUMERICS_SOURCES[role]
+                                                          else "")
     return digest(files, folder, Path(__file__).read_text(encoding="utf-8"), generated,
                   json.dumps(config, sort_keys=True), f"fmi{fmi}", " ".join(COMPILER_FLAGS))

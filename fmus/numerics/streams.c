@@ -79,12 +79,9 @@ static uint64_t next64(Stream *s) {
 
 static double next_double(Stream *s) { return (double)(next64(s) >> 11) * (1.0 / 9007199254740992.0); }
 
-void stream_seed(Stream *stream, uint64_t seed, uint64_t purpose, uint64_t path) {
-    uint64_t entropy[12] = {0}, state[4], lo;
-    int seed_words = words(seed, entropy), head = seed_words > 4 ? seed_words : 4, count;
-    count = head;  /* the spawn key pads the run entropy to the pool size */
-    count += words(purpose, entropy + count);
-    count += words(path, entropy + count);
+/* PCG64 seeded by the SeedSequence of this entropy */
+static void seed_entropy(Stream *stream, const uint64_t *entropy, int count) {
+    uint64_t state[4], lo;
     seed_state(entropy, count, state);
     /* NumPy seeds PCG64 with state = generate_state[0:2], increment = generate_state[2:4] */
     stream->inc_hi = (state[2] << 1) | (state[3] >> 63);
@@ -95,6 +92,20 @@ void stream_seed(Stream *stream, uint64_t seed, uint64_t purpose, uint64_t path)
     stream->hi += state[0] + (lo < stream->lo ? 1u : 0u);
     stream->lo = lo;
     step(stream);
+}
+
+void stream_seed(Stream *stream, uint64_t seed, uint64_t purpose, uint64_t path) {
+    uint64_t entropy[12] = {0};
+    int seed_words = words(seed, entropy), count = seed_words > 4 ? seed_words : 4;
+    /* the spawn key pads the run entropy to the pool size */
+    count += words(purpose, entropy + count);
+    count += words(path, entropy + count);
+    seed_entropy(stream, entropy, count);
+}
+
+void stream_seed_plain(Stream *stream, uint64_t seed) {
+    uint64_t entropy[2];
+    seed_entropy(stream, entropy, words(seed, entropy)); /* no spawn key: no padding */
 }
 
 double stream_normal(Stream *s) {

@@ -13,6 +13,9 @@ typedef struct {
 
 /* The stream NumPy makes with Generator(PCG64(SeedSequence(seed, spawn_key=(purpose, path)))). */
 void stream_seed(Stream *stream, uint64_t seed, uint64_t purpose, uint64_t path);
+/* The stream NumPy makes with Generator(PCG64(seed)): SeedSequence(seed), no spawn key
+   (fmu_hinf.core.streams.plain_generator). */
+void stream_seed_plain(Stream *stream, uint64_t seed);
 /* The next draw of standard_normal(). */
 double stream_normal(Stream *stream);
 

@@ -593,6 +593,7 @@ static int design_theorem3(const DesignProblem *p, const Augmented *s, DesignRes
     free_error_feedback(&e);
     r->cert3_max_eig = certificate.max_eig_H;
     r->cert3_min_eig_M = certificate.min_eig_M;
+    r->cert3_passed = certificate.passed;
     status = DESIGN_OK;
 done:
     oracle_free(&o);

@@ -28,6 +28,8 @@ typedef struct { /* every array is the caller's, of the sizes below */
     double *L2, *L3;                                                /* nv x 2n: v* = L x~ */
     double cert2_max_eig, cert3_max_eig, cert2_min_eig_M, cert3_min_eig_M, rho_K3;
     int rank_deficient;                                             /* the estimate is only the min-norm solution */
+    int cert3_passed;   /* Theorem 3's certificate passed (at tN the controller keeps the gain either way, as the
+                           Python design does; a re-design is refused without it) */
 } DesignResult;
 
 /* Estimate Ar from `samples` observations (times[k], Xr row k holds xr(t_k)) and design both gains. */

@@ -13,6 +13,14 @@ void harness_normals(uint64_t seed, uint64_t purpose, uint64_t path, double *out
     for (i = 0; i < count; i++) out[i] = stream_normal(&stream);
 }
 
+/* count draws of the stream NumPy's Generator(PCG64(seed)) gives */
+void harness_plain_normals(uint64_t seed, double *out, size_t count) {
+    Stream stream;
+    size_t i;
+    stream_seed_plain(&stream, seed);
+    for (i = 0; i < count; i++) out[i] = stream_normal(&stream);
+}
+
 /* the communication grid from its events, one grid_locate per point; returns the number of points */
 int harness_grid(const double *events, int count, double h, double *points, int capacity) {
     double t = events[0], point, step;
