@@ -294,8 +294,7 @@ def test_fmus_without_changes_or_adaptation_have_none_of_their_variables():
 
 def test_the_native_fmus_refuse_what_they_do_not_implement(example4, adapting):
     from fmu_hinf.fmu.native import check_supported
-    with pytest.raises(InputError, match="reference.changes"):
-        check_supported(example4)
+    check_supported(example4)  # a reference that changes
     with pytest.raises(InputError, match="adaptation.enabled"):
         check_supported(load_scenario("example1").replace(adapt=True))
 

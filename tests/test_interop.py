@@ -182,6 +182,16 @@ def test_regress_passes_on_a_clean_checkout_and_writes_nothing_into_it(scenarios
     assert sorted(path.name for path in tmp_path.iterdir()) == sorted(scenarios)
 
 
+def test_regress_takes_the_native_variants(monkeypatch):
+    # fmu-hinf regress --native --fmi 3 runs the native FMI 3.0 FMUs against the same references
+    from fmu_hinf.app import cli
+    from fmu_hinf.interop import regress as module
+    seen = {}
+    monkeypatch.setattr(module, "regress", lambda scenarios, **options: seen.update(options) or [])
+    assert cli.main(["regress", "--native", "--fmi", "3", "--scenario", "example1"]) == 0
+    assert seen == {"update": False, "native": True, "fmi": 3}
+
+
 def test_regress_fails_with_a_readable_report_when_a_reference_is_perturbed(scenarios, built, tmp_path):
     import shutil
     from fmu_hinf.interop.regress import REFERENCE_FOLDER, format_reports, regress

@@ -213,7 +213,8 @@ def _check(args) -> int:
 def _regress(args) -> int:
     from ..interop.regress import format_reports, regress
 
-    reports = regress([load_scenario(name) for name in args.scenario or builtin_scenarios()], update=args.update)
+    reports = regress([load_scenario(name) for name in args.scenario or builtin_scenarios()], update=args.update,
+                      native=args.native, fmi=args.fmi)
     print(format_reports(reports))
     return 1 if any(report.failures for report in reports) else 0
 
@@ -343,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     regress = commands.add_parser("regress", help="run the built-in scenarios against the stored references")
     regress.add_argument("--update", action="store_true", help="re-baseline: overwrite the references")
     regress.add_argument("--scenario", action="append", help="only this built-in scenario (repeatable)")
+    _add_variant_options(regress)
     regress.set_defaults(handler=_regress)
 
     sweep = commands.add_parser("sweep", help="grid × seeds on dask.distributed: one table row per task, plots")

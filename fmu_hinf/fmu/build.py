@@ -227,11 +227,11 @@ def variant_name(*, native: bool = False, fmi: int = 2, plain: bool = False) -> 
     return "python-plain" if plain else "python"
 
 
-def default_folder(scenario: Scenario, variant: str) -> Path:
+def default_folder(scenario: Scenario, variant: str, root=DEFAULT_FOLDER) -> Path:
     """``fmu-build/NAME`` for the Python-source FMUs, ``fmu-build/NAME-native-fmi2`` and so on for the others
-    (NAME: :attr:`~fmu_hinf.core.scenario.Scenario.folder_name`)."""
+    (NAME: :attr:`~fmu_hinf.core.scenario.Scenario.folder_name`; ``root``: another folder than ``fmu-build``)."""
     name = scenario.folder_name
-    return DEFAULT_FOLDER / (name if variant.startswith("python") else f"{name}-{variant}")
+    return Path(root) / (name if variant.startswith("python") else f"{name}-{variant}")
 
 
 def _check_owner(folder: Path, scenario: Scenario) -> None:

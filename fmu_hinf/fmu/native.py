@@ -385,9 +385,6 @@ def source_files(role: str, fmi: int) -> list[str]:
 
 def check_supported(scenario) -> None:
     """Refuse, by field (an :class:`InputError`), a scenario the native FMUs do not implement."""
-    if scenario.changes:
-        raise InputError("reference.changes", "the native FMUs simulate one reference after tN; use the "
-                                              "Python-source FMUs for a reference that changes")
     if scenario.adaptation.enabled:
         raise InputError("adaptation.enabled", "the native controller does not adapt; use the Python-source FMUs")
     if scenario.n > STATE_LIMIT:

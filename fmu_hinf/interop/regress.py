@@ -28,7 +28,7 @@ from ..core.jsonsafe import json_safe
 from ..core.scenario import Scenario
 from ..cosim.master import Master, run_cosimulation
 from ..cosim.results import write_csv
-from ..fmu.build import DEFAULT_FOLDER, ensure_fmus
+from ..fmu.build import DEFAULT_FOLDER, default_folder, ensure_fmus, variant_name
 
 REFERENCE_FOLDER = Path(__file__).resolve().parent / "regression"
 TRAJECTORY_TOLERANCE = 1e-9
@@ -126,7 +126,7 @@ def _as_table(trajectory, scenario) -> np.ndarray:
 
 
 def regress(scenarios: list[Scenario], *, update: bool = False, folder: Path = REFERENCE_FOLDER,
-            build_folder=DEFAULT_FOLDER) -> list[ScenarioReport]:
+            build_folder=DEFAULT_FOLDER, native: bool = False, fmi: int = 2) -> list[ScenarioReport]:
     """Run the regression for the given scenarios against the references stored under their names.
 
     Parameters
@@ -138,12 +138,17 @@ def regress(scenarios: list[Scenario], *, update: bool = False, folder: Path = R
     folder : path
         Where the references are.
     build_folder : path
-        Where the FMUs are built or reused (one subfolder per scenario).
+        Where the FMUs are built or reused (one subfolder per scenario and variant: ``NAME``,
+        ``NAME-native-fmi2``, ...).
+    native, fmi : bool, int
+        Run the native FMUs of that FMI version instead of the Python-source ones, against the same
+        references.
     """
     reports = []
+    variant = variant_name(native=native, fmi=fmi)
     for scenario in scenarios:
         name = scenario.name
-        fmus = ensure_fmus(scenario, Path(build_folder) / name)
+        fmus = ensure_fmus(scenario, default_folder(scenario, variant, build_folder), native=native, fmi=fmi)
         result = run_cosimulation(scenario, fmus)
         design = _design(result)
         csv_path, json_path = folder / f"{name}.csv", folder / f"{name}.json"

@@ -70,6 +70,7 @@ struct Instance {
 #define REAL(name) (instance->s.real + R_##name)
 #define INTEGER(name) (instance->s.integer[I_##name])
 #define BOOLEAN(name) (instance->s.boolean[B_##name])
+#define BOOLEAN_AT(name, k) (instance->s.boolean[B_##name + (k)]) /* element k of a Boolean array */
 #define MODEL (&instance->s.model)
 
 void instance_init(Instance *instance, int fmi, const char *name, int logging_on, LogFunction log, void *environment,
