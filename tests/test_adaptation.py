@@ -292,11 +292,14 @@ def test_fmus_without_changes_or_adaptation_have_none_of_their_variables():
     assert not names & {"alarm_count", "false_alarm", "change_times", "Ar_changes"}
 
 
-def test_the_native_fmus_refuse_what_they_do_not_implement(example4, adapting):
+def test_the_native_fmus_take_changes_and_adaptation_within_what_their_detector_holds(example4, adapting):
     from fmu_hinf.fmu.native import check_supported
-    check_supported(example4)  # a reference that changes
-    with pytest.raises(InputError, match="adaptation.enabled"):
-        check_supported(load_scenario("example1").replace(adapt=True))
+    check_supported(example4)
+    check_supported(adapting)
+    long = example4.replace(adaptation=dataclasses.replace(adapting.adaptation, calibration=300))
+    with pytest.raises(InputError, match="adaptation.calibration: the native controller keeps at most 256 of them, "
+                                         "got 300"):
+        check_supported(long)
 
 
 @pytest.fixture(scope="module")

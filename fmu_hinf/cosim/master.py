@@ -50,6 +50,8 @@ from .wiring import element_links
 ORDERINGS = ("gauss-seidel", "jacobi")
 ADAPTATION_COUNTS = ("alarm_count", "redesign_count", "refused_count")
 """The adapting controller's outputs the master watches at every point (and logs when they change)."""
+DESIGN_IN_FORCE = ("design_time", "rho_K3", "cert2_max_eig", "cert3_max_eig", "cert2_min_eig_M", "cert3_min_eig_M")
+"""What the master logs with a change of the counts: when the gains in force were designed, and their certificates."""
 EXOGENOUS = ("master", "fmu")
 log = logging.getLogger(__name__)
 
@@ -75,7 +77,8 @@ class Cosimulation:
     """With a fork: the continuation that stays in stage 2 after T1 (the same noise as :attr:`trajectory`)."""
     adaptation: list = field(default_factory=list)
     """An adapting controller's alarms and re-designs as the master saw them change: one entry per change of
-    its counts (time, alarm_count, redesign_count, refused_count, design_time)."""
+    its counts (time, alarm_count, redesign_count, refused_count, and the design in force: design_time, rho_K3 and
+    the certificate margins)."""
 
     @property
     def steps_per_second(self) -> float:
@@ -300,9 +303,10 @@ class Master:
                                             f"{expected}")
                 previous_stage = stage
             if self._counts:
+                # read after the inputs of t were set: the controller has answered t, in either ordering
                 now = [read() for _, read in self._counts]
                 if now != counts:
-                    self._log_adaptation(times[k - 1] if jacobi and k > 0 else t, now, counts)
+                    self._log_adaptation(t, now, counts)
                     counts = now
             history[k - start] = outputs
             trajectory.stage[k] = stage
@@ -320,8 +324,10 @@ class Master:
         return trajectory, switches
 
     def _log_adaptation(self, t: float, now: list, before: list) -> None:
-        design_time = float(self.units["controller"].get("design_time"))
-        entry = {"time": float(t), "counts": now, **dict(zip(ADAPTATION_COUNTS, now)), "design_time": design_time}
+        controller = self.units["controller"]
+        design = {name: float(controller.get(name)) for name in DESIGN_IN_FORCE}
+        design_time = design["design_time"]
+        entry = {"time": float(t), "counts": now, **dict(zip(ADAPTATION_COUNTS, now)), **design}
         self.adaptation_log.append(entry)
         what = [f"{name.split('_')[0]} {value}" for name, value, old in zip(ADAPTATION_COUNTS, now, before)
                 if value != old]
@@ -415,14 +421,15 @@ def run_cosimulation(scenario: Scenario, fmus: BuiltFmus, *, seed: int | None = 
                         times.size - 1, forked, messages, fmus.variant, stay, adaptation)
 
 
-def engine_agreement(scenario: Scenario, result: Cosimulation) -> dict:
+def engine_agreement(scenario: Scenario, result: Cosimulation, engine=None) -> dict:
     """The adapting controller's log of a co-simulation against the numpy engine on the same path and seed.
 
     Returns ``{"engine": [...], "agrees": bool, "max_x_difference": float}``: the engine's log in the master's
     form (a row per time its counts change), whether both logs have the same times and counts, and the
-    largest |x_cosim − x_engine| over the run.
+    largest |x_cosim − x_engine| over the run. ``engine``: that run of the engine, when it is at hand.
     """
-    engine = simulate(scenario, 1, seed=result.seed, control_delay=int(result.ordering == "jacobi"))
+    if engine is None:
+        engine = simulate(scenario, 1, seed=result.seed, control_delay=int(result.ordering == "jacobi"))
     counts, log_rows = {name: 0 for name in ADAPTATION_COUNTS}, []
     kinds = {"alarm": "alarm_count", "redesign": "redesign_count", "refused": "refused_count"}
     adaptation = engine.adaptation

@@ -90,7 +90,8 @@ static void reset(Instance *instance, double t, double h) {
     int c, i;
     for (c = 0; c < CHANGES; c++) {
         double time = REAL(change_times)[c];
-        if (BOOLEAN_AT(reset_changes, c) && t < time && !same_time(t, time) && (time <= t + h || same_time(time, t + h)))
+        if (BOOLEAN_AT(reset_changes, c) && t < time && !same_time(t, time) &&
+            (time <= t + h || same_time(time, t + h)))
             for (i = 0; i < N; i++) REAL(xr)[i] = REAL(xr_changes)[c * N + i];
     }
 #else

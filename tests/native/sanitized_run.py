@@ -1,9 +1,10 @@
 """The native FMUs and numerics under AddressSanitizer and UndefinedBehaviorSanitizer.
 
 Run as ``LD_PRELOAD="libasan.so libubsan.so" python sanitized_run.py FOLDER``: builds Example 1's and
-Example 2's native FMUs (FMI 2.0 and 3.0) with the sanitizers, runs every ordering with the fork at T1
-(FMU states), resets, and the calls the standard forbids, then the designs of all three examples; any
-memory error or undefined behaviour is reported on stderr by the sanitizers themselves.
+Example 2's native FMUs (FMI 2.0 and 3.0) and the adapting Example 4's (FMI 2.0) with the sanitizers, runs every
+ordering with the fork at T1 (FMU states), resets, and the calls the standard forbids, then the designs of
+all three examples; any memory error or undefined behaviour is reported on stderr by the sanitizers
+themselves.
 """
 
 import sys
@@ -12,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# the tests (native_numerics) and the checkout they belong to, not whichever fmu_hinf is installed
+sys.path[:0] = [str(Path(__file__).resolve().parents[1]), str(Path(__file__).resolve().parents[2])]
 
 from fmu_hinf.app.scenario_files import load_scenario  # noqa: E402
 from fmu_hinf.core.errors import CosimulationError  # noqa: E402
@@ -27,9 +29,12 @@ SANITIZERS = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-s
 def main(folder: Path) -> None:
     warnings.filterwarnings("ignore")
     native.COMPILER_FLAGS = native.COMPILER_FLAGS + SANITIZERS
-    for name in ("example1", "example2"):
-        scenario = load_scenario(name)
-        for fmi in (2, 3):
+    # example4 with --adapt: the reference's change, the detector, a re-design and the blend, in the fork's states
+    # (through FMI 2.0 only: the model is the same behind either API, and the two others cover FMI 3.0)
+    for scenario, versions in ((load_scenario("example1"), (2, 3)), (load_scenario("example2"), (2, 3)),
+                               (load_scenario("example4").replace(adapt=True), (2,))):
+        name = scenario.name
+        for fmi in versions:
             fmus = build_fmus(scenario, folder / f"{name}-{fmi}", native=True, fmi=fmi, check=False)
             for ordering in ("gauss-seidel", "jacobi"):
                 run_cosimulation(scenario, fmus, ordering=ordering, exogenous="fmu", fork=True)
