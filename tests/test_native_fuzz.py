@@ -1,7 +1,8 @@
 """The native FMUs under a fuzzer: seeded random FMI call sequences and corrupted FMU states, against an oracle of
 the standard's state table, with AddressSanitizer and UndefinedBehaviorSanitizer.
 
-Every unit's sources (both FMI versions) are compiled with the sanitizers next to a C host of our own
+Every unit's sources (both FMI versions: example1's four units, example4's adapting controller and its changing
+reference) are compiled with the sanitizers next to a C host of our own
 (``tests/native/fuzz_host.c``, no Python in its process), which runs the sequences and sweeps corrupted states
 through the unit; the test fails on any report of the sanitizers or any disagreement with the oracle.
 """
@@ -15,29 +16,45 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fmu_hinf.analysis.engine import simulate
 from fmu_hinf.app.scenario_files import load_scenario
 from fmu_hinf.core.options import CHOICES
 from fmu_hinf.fmu import native
 from fmu_hinf.fmu.interface import INTERFACES, dimensions
 
 pytestmark = pytest.mark.slow
-ROLES = tuple(INTERFACES)
+UNITS = {**{role: (role, "example1") for role in INTERFACES},
+         # what goes beyond the paper: the adapting controller (detector, re-designs, blend) and a changing reference
+         "adapting-controller": ("controller", "example4-adapting"), "changing-reference": ("reference", "example4")}
+"""The units under the fuzzer: name → (role, scenario)."""
 SANITIZERS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", "-fno-omit-frame-pointer", "-g")
 HOST = Path(__file__).parent / "native" / "fuzz_host.c"
 SEQUENCES = 1000
-"""Random sequences per unit and FMI version (8 of them): 8000 in all, a third of them long runs past tN, T1 and Tf."""
+"""Random sequences per unit and FMI version (12 of them): 12000 in all, a third of them long runs past tN, T1 and
+Tf (for the adapting controller also past the change, the alarm and the re-design of example4)."""
 
 
 def _spec(role: str, fmi: int, scenario, token: str) -> str:
-    """What the host knows of the FMU: its variables (value references, kinds, start values) and the grid."""
+    """What the host knows of the FMU: its variables (value references, kinds, start values), the grid, and whether it
+    checks its parameters together when initialization ends (the noise source's grid, a reference's change times,
+    an adapting controller's gains)."""
     interface = INTERFACES[role]
     starts = interface.start_values(scenario)
     grid = scenario.grid()
+    exit_checks = role == "exogenous" or (role == "reference" and bool(scenario.changes)) or (
+        role == "controller" and scenario.adaptation.enabled)
     lines = [f"fmi {fmi}", f"identifier {interface.model_identifier}", f"token {token}", f"tN {scenario.tN!r}",
-             f"h {scenario.h!r}", f"grid {grid.size} " + " ".join(map(repr, grid.tolist()))]
+             f"h {scenario.h!r}", f"grid {grid.size} " + " ".join(map(repr, grid.tolist())),
+             f"exit_checks {int(exit_checks)}"]
+    if role == "controller":  # a run's x and xr: a design to make at tN, and for an adapting one a change to detect
+        run = simulate(scenario, 1)
+        inputs = np.concatenate([run.x[0], run.xr[0]], axis=1)
+        lines.append(f"inputs {inputs.shape[0]} {inputs.shape[1]} " + " ".join(map(repr, inputs.ravel().tolist())))
     for slot in native.layout(interface, dimensions(scenario)):
         variable = slot.variable
-        options = len(CHOICES[variable.option].values) if variable.option else 0
+        # an adapting controller's options follow rules of their own (AdaptationOptions): only the model knows them
+        options = len(CHOICES[variable.option].values) if variable.option else -1 if variable.requires == "adaptive" \
+            else 0
         values = np.ravel(np.broadcast_to(np.asarray(starts[variable.name], dtype=float), slot.shape or ()))
         lines.append(f"var {variable.name} {slot.first_vr if fmi == 2 else slot.vr} {variable.type[0]} "
                      f"{variable.causality[0]} {variable.fmi_variability[0]} {slot.count} {options} "
@@ -45,9 +62,13 @@ def _spec(role: str, fmi: int, scenario, token: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _scenario(name: str):
+    return load_scenario(name.removesuffix("-adapting")).replace(adapt=name.endswith("-adapting"))
+
+
 @pytest.fixture(scope="module")
 def sanitized(tmp_path_factory):
-    """Example 1's four units, FMI 2.0 and 3.0, built with the sanitizers, and the host: {(role, fmi): (spec, lib)}."""
+    """Every unit, FMI 2.0 and 3.0, built with the sanitizers, and the host: {(unit, fmi): (spec, lib)}."""
     if shutil.which("cc") is None:
         pytest.skip("no C compiler")
     for runtime in ("libasan.so", "libubsan.so"):
@@ -55,29 +76,29 @@ def sanitized(tmp_path_factory):
         if not os.path.isabs(path):
             pytest.skip("the compiler has no sanitizer runtimes")
     folder = tmp_path_factory.mktemp("fuzz")
-    scenario = load_scenario("example1")
     host = folder / "fuzz_host"
     subprocess.run(["cc", "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", *SANITIZERS,
                     f"-I{native.fmi_headers_folder()}", str(HOST), "-o", str(host), "-ldl", "-lm"],
                    check=True, capture_output=True, text=True)
     built = {}
-    for role in ROLES:
+    for unit, (role, name) in UNITS.items():
+        scenario = _scenario(name)
         for fmi in native.FMI_VERSIONS:
             token = native.token_of(role, fmi, "fuzz")
-            sources = folder / f"{role}-fmi{fmi}"
+            sources = folder / f"{unit}-fmi{fmi}"
             files = native.write_sources(role, scenario, fmi, sources, token)
             library = sources / f"{role}.so"
             native.compile_binary(sources, files, library, flags=native.COMPILER_FLAGS + SANITIZERS)
             spec = sources / "spec.txt"
             spec.write_text(_spec(role, fmi, scenario, token), encoding="utf-8")
-            built[role, fmi] = (spec, library)
+            built[unit, fmi] = (spec, library)
     return host, built
 
 
-def _run_host(sanitized, role: str, fmi: int, *arguments) -> str:
+def _run_host(sanitized, unit: str, fmi: int, *arguments) -> str:
     """Run the host on one unit; fail on any report of the sanitizers or disagreement with the oracle."""
     host, built = sanitized
-    spec, library = built[role, fmi]
+    spec, library = built[unit, fmi]
     environment = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=1",
                        UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
     result = subprocess.run([str(host), str(spec), str(library), *map(str, arguments)], capture_output=True,
@@ -89,15 +110,15 @@ def _run_host(sanitized, role: str, fmi: int, *arguments) -> str:
 
 
 @pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
-@pytest.mark.parametrize("role", ROLES)
-def test_random_call_sequences_agree_with_the_state_table_under_the_sanitizers(sanitized, role, fmi):
-    output = _run_host(sanitized, role, fmi, 22, SEQUENCES)
+@pytest.mark.parametrize("unit", UNITS)
+def test_random_call_sequences_agree_with_the_state_table_under_the_sanitizers(sanitized, unit, fmi):
+    output = _run_host(sanitized, unit, fmi, 22, SEQUENCES)
     # and they went where a run goes: steps from tN on (the design, the switch at T1), errors and recoveries
     reached = re.search(r"(\d+) sequences, \d+ calls \((\d+) steps taken, (\d+) from tN on; (\d+) errors\)", output)
     assert reached and int(reached[1]) == SEQUENCES and int(reached[3]) > 1000 and int(reached[4]) > 1000, output
 
 
 @pytest.mark.parametrize("fmi", native.FMI_VERSIONS)
-@pytest.mark.parametrize("role", ROLES)
-def test_every_field_of_a_state_corrupted_is_refused_or_safe(sanitized, role, fmi):
-    assert "corrupted states" in _run_host(sanitized, role, fmi, "sweep")
+@pytest.mark.parametrize("unit", UNITS)
+def test_every_field_of_a_state_corrupted_is_refused_or_safe(sanitized, unit, fmi):
+    assert "corrupted states" in _run_host(sanitized, unit, fmi, "sweep")

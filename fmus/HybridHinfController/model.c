@@ -229,10 +229,10 @@ static Status redesign(Instance *instance, double t) {
     if (refused && !failed) d->refusals++; /* the last certified gains stay */
     if (!failed) memcpy(d->Phi, Phi, sizeof(double) * N * N);
     free(storage);
+    d->mode = DETECTOR_CALIBRATING, d->calibrated = 0, d->tests = 0; /* (a failed unit's state stays one it can have) */
     if (failed)
         return instance_fail(instance, "the re-design at t = %g failed: the least-squares fit of the fresh window did "
                              "not converge", t);
-    d->mode = DETECTOR_CALIBRATING, d->calibrated = 0, d->tests = 0;
     return warned;
 }
 
@@ -243,12 +243,12 @@ static Status test_window(Instance *instance, double t) {
     int i, status;
     for (i = 0; i < N; i++) largest = fmax(largest, fabs(d->previous[i]));
     floor_variance = (ROUNDING_FLOOR * largest) * (ROUNDING_FLOOR * largest);
+    d->in_window = 0; /* first: a failed unit's state stays one it can have */
     status = detector_statistic(N, d->calibration, d->residuals, d->window, d->tested, floor_variance, &d->statistic);
     if (status == DETECTOR_NO_MEMORY)
         return instance_fail(instance, "the change detector's test failed: out of memory");
     if (status != DETECTOR_OK || !isfinite(d->statistic))
         return instance_fail(instance, MESSAGE_NOT_FINITE_OUTPUT, "detector_statistic", t, MODEL_IDENTIFIER_TEXT);
-    d->in_window = 0;
     d->tests++;
     if (d->statistic > d->threshold) {
         d->alarms++;
@@ -477,7 +477,8 @@ static int detector_invalid(const Instance *instance, char *why, size_t size) {
         return snprintf(why, size, "its change detector's threshold is not the one of its options"), 1;
     if (d->mode < DETECTOR_CALIBRATING || d->mode > DETECTOR_RE_LEARNING || d->calibrated < 0 ||
         d->calibrated > d->calibration || (d->mode == DETECTOR_CALIBRATING && d->calibrated == d->calibration) ||
-        d->in_window < 0 || d->in_window >= d->window || d->in_fresh < 0 || d->in_fresh >= INTEGER(relearn_samples) ||
+        d->in_window < 0 || d->in_window >= d->window || d->in_fresh < 0 || d->in_fresh > INTEGER(relearn_samples) ||
+        (d->mode == DETECTOR_RE_LEARNING && d->in_fresh == INTEGER(relearn_samples)) ||
         d->tests < 0 || d->alarms < 0 || d->redesigns < 0 || d->refusals < 0 || d->window_samples < 2 ||
         !flag(d->blending))
         return snprintf(why, size, "its change detector's mode %d or counts are not ones it can have", d->mode), 1;

@@ -1,12 +1,13 @@
 /* A C host that runs seeded random FMI call sequences against one native FMU binary and checks every status
  * against an oracle of the standard's state table (FMI 2.0 section 4.2.4 and the Reference-FMUs' masks; FMI 3.0
  * sections 2.2.3 and 2.3), and a field sweep over corrupted FMU states. No Python in the process: the test
- * (tests/test_native_fmi.py) compiles this file and the FMU's sources with the sanitizers and runs it.
+ * (tests/test_native_fuzz.py) compiles this file and the FMU's sources with the sanitizers and runs it.
  *
  *   fuzz_host SPEC LIBRARY SEED SEQUENCES      random sequences
  *   fuzz_host SPEC LIBRARY sweep               every 4- and 8-byte field of a saved state, overwritten
  *
- * SPEC is written by the test from the FMU's interface table (one line per variable, with its start values). Each
+ * SPEC is written by the test from the FMU's interface table (one line per variable, with its start values; for a
+ * controller, the inputs of a run of its scenario, which its valid sets give mostly). Each
  * disagreement with the oracle prints a line starting with DISAGREE; the exit status is 1 if there was any. The
  * sanitizers report memory errors and undefined behaviour themselves (and abort).
  *
@@ -46,7 +47,8 @@ typedef struct {
     char type;        /* R, I, B */
     char causality;   /* p, i, o */
     char variability; /* f, t, d, c */
-    int count, options, first; /* first: its first scalar in the shadow */
+    int count, first; /* first: its first scalar in the shadow */
+    int options;      /* an option's number of codes; -1: the model has its own rules for the parameter's values */
 } Var;
 
 static Var vars[MAX_VARIABLES];
@@ -54,11 +56,14 @@ static int nvars, nscalars, fmi;
 static double starts[MAX_SCALARS];
 static char identifier[64], token[128];
 static double grid[MAX_GRID], tN, h0;
-static int ngrid;
+/* a run of the scenario: the value of each input scalar at each grid point (optional), so that a controller sees a
+   reference its design can learn and its detector a change it can find */
+static double *run_inputs;
+static int run_points, run_scalars;
+static int ngrid, exit_checks; /* exit_checks: the model checks its parameters together when initialization ends */
 static unsigned max_vr;
 
 static int is_controller(void) { return strcmp(identifier, "HybridHinfController") == 0; }
-static int is_source(void) { return strcmp(identifier, "ExogenousSource") == 0; }
 
 static void read_spec(const char *path) {
     FILE *file = fopen(path, "r");
@@ -76,6 +81,17 @@ static void read_spec(const char *path) {
             if (fscanf(file, "%127s", token) != 1) exit(2);
         } else if (!strcmp(word, "tN")) {
             if (fscanf(file, "%lf", &tN) != 1) exit(2);
+        } else if (!strcmp(word, "inputs")) {
+            int k;
+            if (fscanf(file, "%d %d", &run_points, &run_scalars) != 2 || run_points < 0 || run_scalars < 0 ||
+                run_points > MAX_GRID || run_scalars > MAX_SCALARS)
+                exit(2);
+            run_inputs = malloc(sizeof(double) * ((size_t)run_points * (size_t)run_scalars + 1));
+            if (!run_inputs) exit(2);
+            for (k = 0; k < run_points * run_scalars; k++)
+                if (fscanf(file, "%lf", &run_inputs[k]) != 1) exit(2);
+        } else if (!strcmp(word, "exit_checks")) {
+            if (fscanf(file, "%d", &exit_checks) != 1) exit(2);
         } else if (!strcmp(word, "h")) {
             if (fscanf(file, "%lf", &h0) != 1) exit(2);
         } else if (!strcmp(word, "grid")) {
@@ -283,7 +299,18 @@ static int item_valid(Item item, char type) {
     return item.var == -2 ? type == 'R' : item.var >= 0 && vars[item.var].type == type;
 }
 
-static double input_value(const Var *v) {
+static int grid_index(double t);
+
+/* the run's value of an input element at the oracle's time, now and then another one (a reference that jumps) */
+static double input_value(const Var *v, int element) {
+    int at = grid_index(o.time), scalar, i;
+    if (run_inputs && at >= 0 && at < run_points && chance(0.97)) {
+        for (i = 0, scalar = 0; i < nvars; i++) /* the inputs' scalars, in the order of the table */
+            if (vars[i].causality == 'i') {
+                if (&vars[i] == v) return run_inputs[(size_t)at * (size_t)run_scalars + (size_t)(scalar + element)];
+                scalar += vars[i].count;
+            }
+    }
     if (!strcmp(v->name, "dW")) return uniform(-0.3, 0.3);
     return is_controller() ? uniform(-5.0, 5.0) : uniform(-1.0, 1.0);
 }
@@ -301,12 +328,13 @@ static double random_value(const Var *v, int element, ValueKind *kind) {
         int r = below(100);
         if (r < 12) return *kind = VALUE_DISCARDED, DISCARDED[below(5)];
         if (r < 20) return *kind = VALUE_ODD, ODD_REALS[below(5)];
-        return v->causality == 'i' ? input_value(v) : start;
+        return v->causality == 'i' ? input_value(v, element) : start;
     }
     if (v->type == 'I') {
         if (chance(0.2)) {
             int value = ODD_INTEGERS[below(5)];
-            if (v->options) *kind = value >= 1 && value <= v->options ? VALUE_VALID : VALUE_ODD;
+            if (v->options > 0) *kind = value >= 1 && value <= v->options ? VALUE_VALID : VALUE_ODD;
+            else if (v->options < 0) *kind = value == start ? VALUE_VALID : VALUE_ODD; /* only the model knows */
             else *kind = value >= 0 ? VALUE_VALID : VALUE_ODD;
             return value;
         }
@@ -480,7 +508,7 @@ static void op_set(int valid_only) {
             for (k = 0; k < item_count(*item); k++) {
                 int element = fmi == 2 ? item->element : k;
                 ValueKind kind = VALUE_VALID;
-                double value = valid_only ? input_value(v) : random_value(v, element, &kind);
+                double value = valid_only ? input_value(v, element) : random_value(v, element, &kind);
                 values[nvalues++] = value;
                 if (kind == VALUE_DISCARDED) discarded = 1;
                 else if (kind == VALUE_ODD) odd = 1;
@@ -565,7 +593,7 @@ static void op_enter(void) {
 
 static void op_exit(void) {
     Expect expect = o.state == UNKNOWN ? EXPECT_ANY : o.state != INIT ? EXPECT_ERROR
-                    : o.tainted && is_source() ? EXPECT_OK_OR_ERROR : EXPECT_OK;
+                    : o.tainted && exit_checks ? EXPECT_OK_OR_ERROR : EXPECT_OK;
     int status;
     begin();
     status = fmi == 2 ? F2(ExitInitializationMode)(instance) : F3(ExitInitializationMode)(instance);
@@ -1165,6 +1193,7 @@ int main(int argc, char **argv) {
         printf("fuzz %s fmi%d: %d sequences, %ld calls (%ld steps taken, %ld from tN on; %ld errors), %d "
                "disagreements\n", identifier, fmi, sequences, calls, steps, late_steps, failures, disagreements);
     }
+    free(run_inputs);
     dlclose(library);
     return disagreements ? 1 : 0;
 }

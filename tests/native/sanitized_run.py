@@ -44,6 +44,10 @@ def main(folder: Path) -> None:
                 master.reset()
                 master.initialize()
                 master.run()
+                if scenario.adaptation.enabled:  # options other than the build's: the FMU simulates the threshold
+                    master.reset()
+                    master.initialize(parameters={"controller": {"calibration": 12}})
+                    master.run(stop=int(np.searchsorted(master.times, scenario.tN)) + 2)
             with Unit(fmus["controller"], "misuse") as unit:
                 for call in (lambda: unit.do_step(0.0, 0.01), lambda: unit.set("u", np.zeros(scenario.plant.nu)),
                              lambda: unit.restore_state(b"\0" * 16)):
