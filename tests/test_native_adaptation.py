@@ -255,3 +255,16 @@ def test_a_bad_adaptation_parameter_is_refused_in_the_python_fmus_words(native_a
     assert refusal(native_adapting["example4", 3], "relearn_samples", 300) == (
         "relearn_samples = 300 rejected: adaptation.samples: the native controller keeps at most 256 of them, got 300; "
         "use the Python-source FMUs for more")
+
+
+@pytest.mark.parametrize("fmi, ordering", [(2, "gauss-seidel"), (3, "jacobi")])
+def test_fmu_hinf_run_native_adapt_says_it_redesigned_as_the_engine_did(native_adapting, tmp_path, capsys, fmi,
+                                                                         ordering):
+    from fmu_hinf.app.cli import main
+    assert main(["run", "example4", "--native", "--fmi", str(fmi), "--adapt", "--ordering", ordering, "--fmus",
+                 str(native_adapting["example4", fmi].folder), "-o", str(tmp_path / "out"), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert f"native-fmi{fmi} FMUs" in out
+    assert "adaptation at t = 2.6: alarms 1, re-designs 0, refused 0 (gains in force designed at t = 1)" in out
+    assert "adaptation at t = 2.75: alarms 1, re-designs 1, refused 0 (gains in force designed at t = 2.75)" in out
+    assert "the re-designs are the same as the numpy engine's on this path" in out
