@@ -1,15 +1,20 @@
 """The native FMUs beyond the paper: a reference that changes after tN (example4, example5), and the controller that
 detects the change, re-learns the reference and re-designs (``--adapt``), against the Python adapting controller."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from fmu_hinf import load_scenario
 from fmu_hinf.analysis.engine import simulate
-from fmu_hinf.core.errors import CosimulationError
+from fmu_hinf.core.adaptation import AdaptationOptions
+from fmu_hinf.core.errors import CosimulationError, InputError
+from fmu_hinf.core.messages import REJECTED
 from fmu_hinf.cosim.master import DESIGN_IN_FORCE, engine_agreement, run_cosimulation
 from fmu_hinf.cosim.unit import Unit
 from fmu_hinf.fmu.build import build_fmus
+from fmu_hinf.fmu.interface import ADAPTATION_FIELDS
 
 pytestmark = pytest.mark.slow
 CHANGING = ("example4", "example5")
@@ -221,7 +226,6 @@ def test_the_native_adapting_controller_state_replays_bit_exactly_across_a_redes
 def test_a_host_that_changes_the_detectors_options_gets_the_threshold_they_ask_for(native_adapting, adapting):
     # calibration and false_alarm other than the build's: the FMU simulates their threshold itself, as the Python
     # controller does
-    import dataclasses
     from fmu_hinf.cosim.master import Master
     scenario = adapting["example4"]
     options = {"calibration": 12, "false_alarm": 0.02}
@@ -251,6 +255,13 @@ def test_a_bad_adaptation_parameter_is_refused_in_the_python_fmus_words(native_a
 
     for name, value in REFUSED + [("use_given_gains", True)]:
         assert refusal(python_adapting_fmus, name, value) == refusal(native_adapting["example4", 2], name, value)
+    # and the rules that need more than one state (example5: n = 3), against AdaptationOptions itself
+    for name, value in (("calibration", 4), ("relearn_samples", 3)):
+        scenario = adapting["example5"]
+        with pytest.raises(InputError) as error:
+            AdaptationOptions(**{**dataclasses.asdict(scenario.adapting), ADAPTATION_FIELDS[name]: value}).check(
+                scenario.n)
+        assert refusal(native_adapting["example5", 2], name, value) == REJECTED % (name, value, error.value)
     # beyond the native detector's storage (the Python FMU keeps any number)
     assert refusal(native_adapting["example4", 3], "relearn_samples", 300) == (
         "relearn_samples = 300 rejected: adaptation.samples: the native controller keeps at most 256 of them, got 300; "

@@ -168,12 +168,13 @@ static Status start_detector(Instance *instance, double t, const double *xr) {
     ModelState *m = MODEL;
     Detector *d = &m->detector;
     double false_alarm = REAL(false_alarm)[0];
-    int calibration = INTEGER(calibration), window = INTEGER(detection_window);
+    int calibration = INTEGER(calibration), window = INTEGER(detection_window), simulated;
     Status status;
     if (false_alarm == BUILT_FALSE_ALARM && calibration == BUILT_CALIBRATION && window == BUILT_WINDOW) {
         d->threshold = BUILT_THRESHOLD; /* the build computed it, as the Python controller does */
-    } else if (detector_threshold(N, calibration, window, false_alarm, &d->threshold) != DETECTOR_OK) {
-        return instance_fail(instance, "the change detector's threshold could not be simulated: out of memory");
+    } else if ((simulated = detector_threshold(N, calibration, window, false_alarm, &d->threshold)) != DETECTOR_OK) {
+        return instance_fail(instance, "the change detector's threshold could not be simulated: %s",
+                             simulated == DETECTOR_NO_MEMORY ? "out of memory" : "a simulated window is singular");
     }
     d->false_alarm = false_alarm, d->calibration = calibration, d->window = window;
     if ((status = detector_model(instance, d->Phi)) != STATUS_OK) return status;
