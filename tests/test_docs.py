@@ -20,7 +20,7 @@ def code_blocks(path: Path, language: str) -> list[str]:
 def test_the_documents_exist_and_the_readme_links_to_every_one():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     for name in ("theory", "scenario-files", "running", "fmu-reference", "native-fmus", "interoperability",
-                 "performance"):
+                 "performance", "stages"):
         assert (ROOT / "docs" / f"{name}.md").is_file(), name
     for path in DOCUMENTS[1:]:
         assert f"docs/{path.name}" in readme, path.name
@@ -86,6 +86,22 @@ def test_the_python_session_of_the_readme_runs(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
+def test_the_plot_of_a_loaded_result_in_running_md_runs_on_what_fmu_hinf_run_wrote(built, tmp_path, monkeypatch):
+    import matplotlib
+    matplotlib.use("Agg")
+    from fmu_hinf.app.cli import main
+    (recipe,) = [block for block in code_blocks(ROOT / "docs" / "running.md", "python") if "load_result" in block]
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "example1", "--fmus", str(built["example1"].folder), "--no-plots", "--json"]) == 0
+    namespace = {}
+    exec(compile(recipe, "running.md", "exec"), namespace)  # noqa: S102 - the documentation's own code
+    assert (tmp_path / "tracking.png").stat().st_size > 10_000
+    result = namespace["result"]
+    assert [window.stage for window in result.windows] == [1, 2, 3]
+    assert result.trajectory.stage_rms_e()[0].tolist() == result.summary["stage_rms_e"]
+
+
+@pytest.mark.slow
 def test_the_native_fmu_recipes_compile_an_fmu_and_run_your_plant_in_ecos(built_native, tmp_path):
     import ctypes
     import shutil
@@ -136,3 +152,20 @@ def test_the_stage_error_table_of_the_performance_page_is_what_its_script_prints
     normalise = lambda pairs: [(float(a), float(b)) for a, b in pairs]  # noqa: E731
     assert {name: normalise(cells) for name, cells in documented.items()} == \
         {name: normalise(cells) for name, cells in printed.items()}
+
+
+@pytest.mark.slow
+def test_the_fork_tables_of_the_stage_study_are_what_their_command_prints():
+    # examples 1 and 3, where stage 3 helps and where it does nothing (about 10 s); the other rows come from the
+    # same command
+    import os
+    names = ("example1", "example3")
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "stage_study.py"), "forks", "--only", *names],
+                          capture_output=True, text=True, timeout=900, check=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    rows = lambda text: [line for line in text.splitlines() if line.startswith(tuple(f"| {n}" for n in names))]  # noqa: E731
+    page = (ROOT / "docs" / "stages.md").read_text(encoding="utf-8")
+    section = page[page.index("## 1. The five built-in scenarios"):page.index("## 2. ")]
+    assert "python tools/stage_study.py forks`" in section
+    printed = rows(done.stdout)
+    assert len(printed) == 2 * (3 + 3 + 1) and rows(section) == printed

@@ -42,18 +42,69 @@ def _design(args) -> int:
     if args.json:
         print_json({"scenario": scenario.name, **design.to_dict()})
     else:
-        print(format_design(design, f"{scenario.name}: {scenario.title}"))
+        print(format_design(design, f"{scenario.name}: {scenario.title}", scenario))
     return 0
 
 
-def _scenario(args):
-    """The scenario a command names, with its --seed and --adapt applied where the command has them."""
-    scenario = load_scenario(args.scenario)
+def _scenario(args, scenario=None):
+    """The scenario a command names (or ``scenario``), with its --seed and --adapt applied where the command has
+    them."""
+    scenario = load_scenario(args.scenario) if scenario is None else scenario
     if getattr(args, "seed", None) is not None:
         scenario = scenario.replace(seed=args.seed)
     if getattr(args, "adapt", False):
         scenario = scenario.replace(adapt=True)
     return scenario
+
+
+def _connect(args) -> dict:
+    """--connect CONNECTOR=NAME, repeated, as ``{connector: name}``."""
+    connect = {}
+    for item in args.connect or []:
+        ours, _, theirs = item.partition("=")
+        if not ours or not theirs:
+            raise InputError("connect", f"expected CONNECTOR=NAME (such as x[1]=position), got {item!r}")
+        connect[ours.strip()] = theirs.strip()
+    if connect and not args.plant:
+        raise InputError("connect", "renames the connectors of your own plant FMU; give it with --plant")
+    return connect
+
+
+def _loop(args, stack):
+    """What `run` co-simulates: (scenario, FMUs or None when the scenario's are to be built or reused, a plant of
+    one's own or None, parameters to set, where the noise comes from). An SSP package is opened in ``stack``."""
+    from ..cosim.wiring import own_plant
+    if not str(args.scenario).endswith(".ssp"):
+        if args.scenario_of_package:
+            raise InputError("scenario", "--scenario names the scenario of an SSP package run as `run FILE.ssp`")
+        scenario = _scenario(args)
+        connect = _connect(args)
+        plant = own_plant(scenario, args.plant, connect) if args.plant else None
+        return scenario, None, plant, {}, args.exogenous or "master"
+    from dataclasses import replace
+    from ..interop.ssp import SCENARIO_RESOURCE, open_package, package_loop
+    from .scenario_files import scenario_from_dict
+    for option, given in (("plant", args.plant), ("connect", args.connect), ("fmus", args.fmus),
+                          ("native", args.native), ("fmi", args.fmi != 2)):
+        if given:
+            raise InputError(option, "applies to a scenario's own FMUs; an SSP package brings its FMUs and says how "
+                                     "they connect")
+    try:
+        package = stack.enter_context(open_package(args.scenario))
+        if args.scenario_of_package:
+            scenario, origin = load_scenario(args.scenario_of_package), str(args.scenario_of_package)
+        elif package.scenario_data is None:
+            raise InputError("scenario", f"{package.path.name} does not carry the scenario it was made for "
+                                         f"(export-ssp stores it as {SCENARIO_RESOURCE}); name it with --scenario FILE")
+        else:
+            scenario, origin = scenario_from_dict(package.scenario_data), f"the scenario it carries ({SCENARIO_RESOURCE})"
+        # its results are the package's: results/STEM of the .ssp, and a folder of another's is refused
+        scenario = _scenario(args, replace(scenario, source=str(package.path.resolve())))
+        fmus, plant, parameters = package_loop(package, scenario, origin)
+    except BaseException:
+        stack.close()
+        raise
+    return scenario, fmus, plant, parameters, args.exogenous or "fmu"
 
 
 def _fmus(scenario, folder, args, *, quiet: bool = False):
@@ -74,19 +125,44 @@ def _note(quiet: bool):
 def _montecarlo(args) -> int:
     from ..analysis.comparison import monte_carlo_summary
     from ..analysis.montecarlo import run_monte_carlo
+    from .reports import format_fork, in_unit, mixed_units_note, results_folder, write_montecarlo_results
 
     scenario = _scenario(args)
-    with progress(args.paths, "montecarlo", "path", quiet=args.json) as advance:
-        # the per-point second moments are the costliest statistic, and nothing here prints them
-        mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
-                             chunk=args.chunk, second_moments=False, progress=advance, notify=_note(args.json))
-    summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic)
+    if args.workers is not None and args.scheduler != "local":
+        raise InputError("workers", "is the number of processes of a local cluster: give --scheduler local too")
+    output = Path(args.output) if args.output else None
+    with removed_if_left_empty(*([output] if output else [])):
+        if output is not None:
+            results_folder(output, scenario, command="montecarlo")  # before the work
+        if args.fork:
+            from ..analysis.forks import check_fork, run_fork
+            check_fork(scenario)  # before the work
+        with progress(args.paths * (2 if args.fork else 1), "montecarlo" + (" and its forks" if args.fork else ""),
+                      "path", quiet=args.json) as advance:
+            # the per-point second moments are the costliest statistic: kept only for the figure of |e| over time
+            options = dict(scheme=args.scheme, antithetic=args.antithetic, chunk=args.chunk,
+                           second_moments=output is not None, progress=advance, notify=_note(args.json))
+            if args.scheduler is None:
+                mc = run_monte_carlo(scenario, args.paths, **options)
+            else:
+                from .cluster import run_monte_carlo_on_cluster
+                mc = run_monte_carlo_on_cluster(scenario, args.paths, scheduler=args.scheduler,
+                                                workers=args.workers or os.cpu_count() or 1, **options)
+            fork = run_fork(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic, chunk=args.chunk,
+                            design=mc.design, progress=advance, notify=_note(args.json)) if args.fork else None
+        summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic, fork=fork)
+        if output is not None:
+            from ..analysis.band import error_band
+            band = error_band(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic, design=mc.design,
+                              mc=mc)
+            summary = write_montecarlo_results(output, scenario, summary, band, plots=not args.no_plots)
     if args.json:
         print_json(summary)
         return 0
     scheme, mean, rms = summary["scheme"], summary["stage_mean_e"], summary["stage_rms_e"]
+    e = scenario.unit("e")
     print(f"{scenario.name}: {args.paths} paths, seed {scenario.seed}, {scheme}")
-    print("stage   mean |e| ± se            RMS |e| ± se")
+    print(f"stage   {in_unit('mean |e|', e and f'[{e}]')} ± se            {in_unit('RMS |e|', e and f'[{e}]')} ± se")
     for stage in range(3):
         print(f"  {stage + 1}     {mean[stage]:.6g} ± {summary['stage_mean_e_se'][stage]:.2g}      "
               f"{rms[stage]:.6g} ± {summary['stage_rms_e_se'][stage]:.2g}")
@@ -107,14 +183,21 @@ def _montecarlo(args) -> int:
         a = mc.adaptation
         print(f"adaptation: per path {a['alarms']:.3g} alarms, {a['redesigns']:.3g} re-designs, {a['refused']:.3g} "
               f"refused; {a['paths_with_alarm']:.1%} of the paths raised an alarm")
-    print(f"E|x(Tf)|²: {summary['E_x_Tf_squared_mc']:.6g} ± {summary['E_x_Tf_squared_mc_se']:.2g} (Monte Carlo), "
-          f"{fmt(summary['E_x_Tf_squared_scheme'])} ({scheme}, exact), {fmt(summary['E_x_Tf_squared_exact'])} "
-          f"(continuous time)")
+    square = summary["units"]["E_x_Tf_squared"]
+    print(f"{in_unit('E|x(Tf)|²', square and f'[{square}]')}: {summary['E_x_Tf_squared_mc']:.6g} ± "
+          f"{summary['E_x_Tf_squared_mc_se']:.2g} (Monte Carlo), {fmt(summary['E_x_Tf_squared_scheme'])} ({scheme}, "
+          f"exact), {fmt(summary['E_x_Tf_squared_exact'])} (continuous time)")
+    if mixed_units_note(scenario):
+        print(f"  {mixed_units_note(scenario)}")
     weak = summary["weak_error"]
     if weak:
         print(f"  the Monte Carlo estimates its scheme's moments; their distance to the continuous-time loop is the "
               f"weak error, not sampling error\n  (weak error of E|x(Tf)|²: {weak['E_x_Tf_squared']:.3g}, of RMS |e| "
               f"by stage: {', '.join(f'{value:.3g}' for value in weak['stage_rms_e'])})")
+    if summary["fork"] is not None:
+        print(format_fork(summary["fork"], scenario))
+    for name, path in summary.get("files", {}).items():
+        print(f"  {name:18s} {path}")
     return 0
 
 
@@ -131,40 +214,57 @@ def _build(args) -> int:
 
 
 def _run(args) -> int:
+    from contextlib import ExitStack
     from ..cosim.master import run_cosimulation
     from .reports import results_folder, write_results
 
-    scenario = _scenario(args)
+    stack = ExitStack()  # an SSP package's extracted FMUs, removed after the run
+    scenario, fmus, plant, parameters, exogenous = _loop(args, stack)
     output = Path(args.output or f"results/{scenario.folder_name}")
-    with removed_if_left_empty(output):  # an interrupted or failed run leaves no empty folder behind
+    with stack, removed_if_left_empty(output):  # an interrupted or failed run leaves no empty folder behind
         folder = results_folder(output, scenario)  # before the work
-        fmus = _fmus(scenario, args.fmus, args, quiet=args.json)
+        fmus = fmus or _fmus(scenario, args.fmus, args, quiet=args.json)
         times = scenario.grid()
         steps = times.size - 1
         fork = steps - int(np.searchsorted(times, scenario.T1))  # the fork re-runs [T1, Tf]
         with progress(steps + fork, f"co-simulation ({steps} steps, then {fork} of the fork at T1)", "step",
                       quiet=args.json) as advance:
-            result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=args.exogenous, fork=True,
-                                      logging_on=args.fmu_logging, progress=advance)
+            result = run_cosimulation(scenario, fmus, ordering=args.ordering, exogenous=exogenous, fork=True,
+                                      logging_on=args.fmu_logging, progress=advance, plant=plant,
+                                      parameters=parameters)
         data = write_results(folder, result, scenario, plots=not args.no_plots, error_scale=args.error_scale)
     if args.json:
         print_json(data)
         return 0
+    from .reports import in_unit, mixed_units_note
     rms = data["stage_rms_e"]
     fork = data["fork"]
+    e = scenario.unit("e")
     print(f"{scenario.name}: {scenario.title}")
     print(f"  {data['fmus']} FMUs, seed {data['seed']}, {data['ordering']}, "
           f"exogenous inputs from the {data['exogenous']}, "
           f"{data['steps']} steps in {data['wall_time']:.2f} s ({data['steps_per_second']:.0f} steps/s)")
     print("  stage switches: " + ", ".join(f"t = {s['time']:g} → {s['stage']}" for s in data["switches"]))
-    print(f"  RMS |e| by stage: {rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}")
+    print(f"  RMS |e| by stage: {in_unit(f'{rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}', e)}")
+    if mixed_units_note(scenario):
+        print(f"    {mixed_units_note(scenario)}")
     if data["ordering"] == "jacobi":
         print("    (jacobi: the controller answers the previous point's inputs, so each stage and its RMS start\n"
               "     one step after the schedule; the fork below uses the schedule's [T1, Tf], hence its stage-3 RMS)")
     print(f"  Ar_hat = {np.round(np.array(data['Ar_hat']), 4).tolist()}")
     print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
-    print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
-          f" staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} (ratio {fork['ratio_rms']:.3f})")
+    if "plant" in data:
+        own = data["plant"]
+        print(f"  plant: {own['fmu']} (FMI {own['fmi']}.0)" + (f", its own noise ({', '.join(own['own_noise'])} not "
+                                                                 "connected)" if own["own_noise"] else ""))
+    if fork is None:
+        print(f"  {data['fork_note']}")
+    else:
+        switched, stayed = (in_unit(f"{fork[key]['rms_e']:.5g}", e) for key in ("stage3", "stay_in_stage2"))
+        print(f"  fork at T1 = {fork['T1']:g} s (same noise): RMS |e| on [T1, Tf] with stage 3 {switched}, staying "
+              f"in stage 2 {stayed} (ratio {fork['ratio_rms']:.3f})")
+    for note in data["notes"]:
+        print(f"  note: {note}")
     if "adaptation" in data:
         adaptation = data["adaptation"]
         for entry in adaptation["log"]:
@@ -184,17 +284,14 @@ def _run(args) -> int:
 def _export_ssp(args) -> int:
     from ..interop.ssp import check_fmi_version, export_ssp, ssp_target
 
+    from .scenario_files import scenario_to_dict
     scenario = _scenario(args)
     check_fmi_version(args.fmi)
-    connect = {}
-    for item in args.connect or []:
-        ours, _, theirs = item.partition("=")
-        if not ours or not theirs:
-            raise InputError("connect", f"expected CONNECTOR=NAME (such as x[1]=position), got {item!r}")
-        connect[ours.strip()] = theirs.strip()
+    connect = _connect(args)
     with removed_if_left_empty(Path(args.output).parent):
         target = ssp_target(args.output)  # before the work
-        path = export_ssp(scenario, target, _fmus(scenario, args.fmus, args), plant=args.plant, connect=connect)
+        path = export_ssp(scenario, target, _fmus(scenario, args.fmus, args), plant=args.plant, connect=connect,
+                          scenario_data=scenario_to_dict(scenario))
     print(path)
     return 0
 
@@ -234,7 +331,7 @@ def _sweep(args) -> int:
             results_folder(output, scenario)  # before the work
             rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
                              workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
-                             table=table, resume=args.resume, progress=advance)
+                             table=table, resume=args.resume, progress=advance, fork=args.fork)
     except KeyboardInterrupt as exc:
         signum = exc.signum if isinstance(exc, interrupts.Interrupted) else signal.SIGINT
         raise interrupts.Interrupted(signum, f"the finished tasks are in {table}, --resume runs the others") from None
@@ -255,6 +352,9 @@ def _sweep(args) -> int:
         rms = " | ".join(f"{value:.4g}" for value in point["mean_rms_e"])
         line = "".join(f"{point['parameters'][name]!s:>10}" for name in names)
         print(f"  {line}  {point['feasible']:>3}/{point['tasks']:<4}  {rms if point['feasible'] else point['reason']}")
+    if args.fork:
+        from .reports import format_sweep_forks
+        print(format_sweep_forks(summary, names, args.fork))
     print(f"  table      {table}")
     for path in plots:
         print(f"  figure     {path}")
@@ -282,6 +382,14 @@ def _add_variant_options(parser: argparse.ArgumentParser, fmi_help: str = "FMI v
     parser.add_argument("--fmi", type=int, choices=(2, 3), default=2, help=fmi_help)
 
 
+def _add_plant_options(parser: argparse.ArgumentParser, versions: str) -> None:
+    parser.add_argument("--plant", help=f"your own plant FMU ({versions} co-simulation), driven by the controller in "
+                                        "place of the scenario's StochasticPlant")
+    parser.add_argument("--connect", action="append", metavar="CONNECTOR=NAME",
+                        help="your plant's name for one of the plant's connectors, e.g. x[1]=position (repeatable); "
+                             "noise inputs it does not have stay unconnected")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
 
@@ -295,7 +403,11 @@ def build_parser() -> argparse.ArgumentParser:
     design.set_defaults(handler=_design)
 
     run = commands.add_parser("run", help="build (when needed) and co-simulate the four FMUs; CSV, JSON, figures")
-    run.add_argument("scenario", help="built-in name or a TOML file")
+    run.add_argument("scenario", help="built-in name or a TOML file, or an SSP package (FILE.ssp) that export-ssp "
+                                      "wrote or that has its connections")
+    _add_plant_options(run, "FMI 2.0 or 3.0")
+    run.add_argument("--scenario", dest="scenario_of_package", metavar="SCENARIO",
+                     help="the scenario of an SSP package that does not carry one (export-ssp stores it)")
     run.add_argument("-o", "--output", help="results folder (default: results/SCENARIO)")
     run.add_argument("--fmus", help="where the FMUs are built or reused (default: fmu-build/SCENARIO, "
                                     "fmu-build/SCENARIO-native-fmi2 and so on for native FMUs)")
@@ -303,8 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
                      help="gauss-seidel: u(t) from x(t) (default); jacobi: every FMU on the previous outputs")
-    run.add_argument("--exogenous", choices=("master", "fmu"), default="master",
-                     help="dW and disturbances from the master's generator or from the ExogenousSource FMU")
+    run.add_argument("--exogenous", choices=("master", "fmu"),
+                     help="dW and disturbances from the master's generator or from the ExogenousSource FMU "
+                          "(default: master; for an SSP package, its source component)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--error-scale", choices=ERROR_SCALES, default="linear",
                      help="vertical axis of the |e| figure: linear, with each stage's RMS drawn over it "
@@ -330,11 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: as for build)")
     _add_variant_options(ssp, "FMI version of the FMUs: 2 (SSP 1.0 connects FMI 2.0 units, so an SSP carries "
                               "FMI 2.0 FMUs; load FMI 3.0 ones into your tool one by one)")
-    ssp.add_argument("--plant", help="your own FMI 2.0 plant FMU, driven by the controller in place of the "
-                                     "scenario's StochasticPlant")
-    ssp.add_argument("--connect", action="append", metavar="CONNECTOR=NAME",
-                     help="your plant's name for one of the plant's connectors, e.g. x[1]=position (repeatable); "
-                          "noise inputs it does not have stay unconnected")
+    _add_plant_options(ssp, "FMI 2.0")
     ssp.set_defaults(handler=_export_ssp)
 
     check = commands.add_parser("check", help="validate_fmu, fmutool -check and a smoke run for .fmu/.ssp files")
@@ -350,7 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = commands.add_parser("sweep", help="grid × seeds on dask.distributed: one table row per task, plots")
     sweep.add_argument("scenario", help="built-in name or a TOML file")
     sweep.add_argument("--grid", action="append", metavar="NAME=V1,V2,…",
-                       help="a swept field (repeatable): rho, T1, tN, h, discount, margin, estimator, method, theorem3")
+                       help="a swept field (repeatable): rho, T1, tN, samples (kept of those up to tN), "
+                            "stage2_length (T1 − tN), noise (a factor on A1 and B2), h, discount, margin, estimator, "
+                            "method, theorem3")
     sweep.add_argument("--seeds", type=int, default=1, help="seeds per grid point, from the scenario's seed on")
     sweep.add_argument("--backend", choices=("engine", "cosim"), default="engine",
                        help="engine: the numpy engine; cosim: the four FMUs through the fmpy master")
@@ -361,6 +472,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="LocalCluster worker processes (default: the number of cores)")
     sweep.add_argument("-o", "--output", help="results folder (default: results/sweep-SCENARIO)")
     sweep.add_argument("--fmus", default="fmu-build/sweep", help="where the driver builds the FMU sets (cosim)")
+    sweep.add_argument("--fork", type=int, default=0, metavar="PATHS",
+                       help="each task also runs the paired forks over PATHS paths of its seed (engine backend): "
+                            "their ratios and intervals join the table (see docs/stages.md)")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the rows the table already holds for this sweep and run only the other tasks")
     _add_variant_options(sweep)
@@ -374,7 +488,19 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--seed", type=int, help="override the scenario's seed")
     montecarlo.add_argument("--scheme", choices=SCHEME.values, help="SDE scheme (default: the scenario's)")
     montecarlo.add_argument("--antithetic", action="store_true", help="antithetic Brownian pairs")
-    montecarlo.add_argument("--chunk", type=int, default=2000, help="paths per chunk (bounds the memory)")
+    montecarlo.add_argument("--chunk", type=int, default=2000,
+                            help="paths per chunk (bounds the memory; the unit of work on a cluster)")
+    montecarlo.add_argument("--fork", action="store_true",
+                            help="also run, on the same paths, staying in stage 2 after T1, staying in stage 1 after "
+                                 "tN and the oracle designed from the true Ar: paired differences with 95 %% "
+                                 "intervals, beside the exact moments (see docs/stages.md)")
+    montecarlo.add_argument("-o", "--output", help="write summary.json, the per-stage CSV and figures into this folder")
+    montecarlo.add_argument("--no-plots", action="store_true", help="with -o: skip the PNG figures")
+    montecarlo.add_argument("--scheduler",
+                            help="spread the chunks over dask workers: local (a LocalCluster of --workers processes) "
+                                 "or a scheduler's address such as tcp://host:8786; the same numbers, bit for bit, as "
+                                 "in this process (default: this process)")
+    montecarlo.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the number of cores)")
     _add_adapt_option(montecarlo)
     montecarlo.add_argument("--json", action="store_true", help="print one JSON object")
     montecarlo.set_defaults(handler=_montecarlo)
