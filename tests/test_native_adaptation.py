@@ -9,7 +9,7 @@ import pytest
 from fmu_hinf import load_scenario
 from fmu_hinf.analysis.engine import simulate
 from fmu_hinf.core.adaptation import AdaptationOptions
-from fmu_hinf.core.errors import CosimulationError, InputError
+from fmu_hinf.core.errors import CosimulationError, InputError, NumericalError
 from fmu_hinf.core.messages import REJECTED
 from fmu_hinf.cosim.master import DESIGN_IN_FORCE, engine_agreement, run_cosimulation
 from fmu_hinf.cosim.unit import Unit
@@ -55,15 +55,40 @@ def native_adapting(tmp_path_factory, adapting):
 
 class _Runs(dict):
     """The Python adapting controller's run of a scenario and an ordering (the numpy engine, the code the Python
-    controller FMU runs), made when first asked for: example5's takes half a minute."""
+    controller FMU runs), made when first asked for.
+
+    Its designs (at tN and at each re-design) are a pure function of the samples they are given, and the samples are
+    the reference's, which the ordering does not touch: so the second ordering's run takes the first one's designs
+    for the same samples instead of computing them again (example5's six effort-weighted re-designs take half a
+    minute in Python)."""
 
     def __init__(self, scenarios):
         super().__init__()
         self.scenarios = scenarios
+        self.designs = {}
+
+    def _design(self, name):
+        from fmu_hinf.synthesis.pipeline import design_from_samples
+
+        def design(plant, B3, Q, R, rho, times, samples, options=None, **keywords):
+            key = (name, np.asarray(times, dtype=float).tobytes(), np.asarray(samples, dtype=float).tobytes())
+            if key not in self.designs:
+                try:
+                    self.designs[key] = design_from_samples(plant, B3, Q, R, rho, times, samples, options, **keywords)
+                except (InputError, NumericalError) as refused:  # a refused re-design, refused again
+                    self.designs[key] = refused
+            if isinstance(self.designs[key], Exception):
+                raise self.designs[key]
+            return self.designs[key]
+        return design
 
     def __missing__(self, key):
+        from unittest import mock
         name, ordering = key
-        self[key] = simulate(self.scenarios[name], 1, control_delay=int(ordering == "jacobi"))
+        design = self._design(name)
+        with mock.patch("fmu_hinf.dynamics.controller.design_from_samples", design), \
+                mock.patch("fmu_hinf.dynamics.adaptation.design_from_samples", design):
+            self[key] = simulate(self.scenarios[name], 1, control_delay=int(ordering == "jacobi"))
         return self[key]
 
 
@@ -122,11 +147,11 @@ def test_the_native_reference_changes_where_the_engine_changes_it(native_changin
     assert relative(result.trajectory.xr, engine.xr) <= 1e-12
 
 
-def test_a_change_out_of_order_is_refused_as_the_python_fmu_refuses_it(native_changing, changing, tmp_path):
-    # one message for both variants, naming the first change out of order
-    python = build_fmus(changing["example4"], tmp_path)
+def test_a_change_out_of_order_is_refused_as_the_python_fmu_refuses_it(native_changing, python_adapting_fmus):
+    # one message for both variants, naming the first change out of order (an adapting scenario's reference FMU is
+    # the same as its scenario's)
     messages = []
-    for fmus in (python, native_changing["example4", 2]):
+    for fmus in (python_adapting_fmus, native_changing["example4", 2]):
         with Unit(fmus["reference"], "bad") as unit:
             with pytest.raises(CosimulationError):
                 unit.initialize(0.0, parameters={"change_times[1]": 0.5})

@@ -2,7 +2,7 @@
 
 Run as ``LD_PRELOAD="libasan.so libubsan.so" python sanitized_run.py FOLDER``: builds Example 1's and
 Example 2's native FMUs (FMI 2.0 and 3.0) and the adapting Example 4's (FMI 2.0) with the sanitizers, runs every
-ordering with the fork at T1 (FMU states), resets, and the calls the standard forbids, then the designs of
+ordering (example4: Jacobi) with the fork at T1 (FMU states), resets, and the calls the standard forbids, then the designs of
 all three examples; any memory error or undefined behaviour is reported on stderr by the sanitizers
 themselves.
 """
@@ -30,13 +30,16 @@ def main(folder: Path) -> None:
     warnings.filterwarnings("ignore")
     native.COMPILER_FLAGS = native.COMPILER_FLAGS + SANITIZERS
     # example4 with --adapt: the reference's change, the detector, a re-design and the blend, in the fork's states
-    # (through FMI 2.0 only: the model is the same behind either API, and the two others cover FMI 3.0)
-    for scenario, versions in ((load_scenario("example1"), (2, 3)), (load_scenario("example2"), (2, 3)),
-                               (load_scenario("example4").replace(adapt=True), (2,))):
+    # (through FMI 2.0 and a Jacobi master only: the model is the same behind either API and in either ordering, and
+    # the two others cover them)
+    both = ("gauss-seidel", "jacobi")
+    for scenario, versions, orderings in ((load_scenario("example1"), (2, 3), both),
+                                          (load_scenario("example2"), (2, 3), both),
+                                          (load_scenario("example4").replace(adapt=True), (2,), ("jacobi",))):
         name = scenario.name
         for fmi in versions:
             fmus = build_fmus(scenario, folder / f"{name}-{fmi}", native=True, fmi=fmi, check=False)
-            for ordering in ("gauss-seidel", "jacobi"):
+            for ordering in orderings:
                 run_cosimulation(scenario, fmus, ordering=ordering, exogenous="fmu", fork=True)
             with Master(scenario, fmus, exogenous="fmu") as master:
                 master.initialize()
