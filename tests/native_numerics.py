@@ -182,7 +182,7 @@ class Numerics:
 
     # -- detector.h -------------------------------------------------------------------
     def window_fit(self, samples):
-        """detector_fit on samples given as numpy's window_fit takes them (n × S, one column each): (status, Φ̂, rank)."""
+        """detector_fit on samples as window_fit takes them (n × S, one column each): (status, Φ̂, rank)."""
         rows = self._in(np.asarray(samples, dtype=float).T)
         n = rows.shape[1]
         Phi, rank = np.zeros((n, n)), ctypes.c_int()

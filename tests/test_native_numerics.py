@@ -311,7 +311,8 @@ def test_the_window_fit_and_its_rank_are_numpys(numerics, n, count, rank):
 @pytest.mark.parametrize("n, calibration, window", [(1, 20, 4), (3, 12, 2), (6, 20, 4)])
 def test_the_window_statistic_is_numpys(numerics, n, calibration, window):
     # NumPy sums pairwise where the C sums in order: they agree to rounding times the condition of S and the
-    # residuals' offset over their spread (the mean cancels it), and where S is singular (one direction) both give a statistic beyond any threshold
+    # residuals' offset over their spread (the mean cancels it), and where S is singular (one direction) both give
+    # a statistic beyond any threshold
     rng = np.random.default_rng(n)
     for scale, floor, directions in ((1.0, 0.0, n), (1e-6, 1e-20, n), (3.0, 0.0, 1)):
         mix = rng.standard_normal((directions, n))

@@ -129,8 +129,8 @@ def adaptation_constants(scenario) -> list[str]:
     options = scenario.adapting
     lines = [f'#define FIELD_{name} "adaptation.{field}"' for name, field in ADAPTATION_FIELDS.items()]
     return lines + ["", f"#define BUILT_THRESHOLD {options.threshold(scenario.n)!r}",
-                    f"#define BUILT_FALSE_ALARM {options.false_alarm!r}", f"#define BUILT_CALIBRATION {options.calibration}",
-                    f"#define BUILT_WINDOW {options.window}", ""]
+                    f"#define BUILT_FALSE_ALARM {options.false_alarm!r}",
+                    f"#define BUILT_CALIBRATION {options.calibration}", f"#define BUILT_WINDOW {options.window}", ""]
 
 
 def config_header(interface: Interface, sizes: dict, slots: list[Slot], token: str, extra=()) -> str:

@@ -1,10 +1,10 @@
 """The native FMUs and numerics under AddressSanitizer and UndefinedBehaviorSanitizer.
 
 Run as ``LD_PRELOAD="libasan.so libubsan.so" python sanitized_run.py FOLDER``: builds Example 1's and
-Example 2's native FMUs (FMI 2.0 and 3.0) and the adapting Example 4's (FMI 2.0) with the sanitizers, runs every
-ordering (example4: Jacobi) with the fork at T1 (FMU states), resets, and the calls the standard forbids, then the designs of
-all three examples; any memory error or undefined behaviour is reported on stderr by the sanitizers
-themselves.
+Example 2's native FMUs (FMI 2.0 and 3.0) and the adapting Example 4's (FMI 2.0) with the sanitizers, runs
+every ordering (example4: Jacobi) with the fork at T1 (FMU states), resets, and the calls the standard
+forbids, then the designs of all three examples; any memory error or undefined behaviour is reported on
+stderr by the sanitizers themselves.
 """
 
 import sys
