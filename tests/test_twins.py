@@ -56,6 +56,7 @@ TWINS = {
     "worst_case_gain": "fmu_hinf.core.systems.worst_case_gain",
     # streams.h, signals.h
     "stream_seed": "fmu_hinf.core.streams.path_generator",
+    "stream_seed_plain": "fmu_hinf.core.streams.plain_generator",
     "stream_normal": "numpy.random.Generator.standard_normal",
     "signal_start": "fmu_hinf.core.signals.SignalStream",
     "signal_value": "fmu_hinf.core.signals.SignalStream.value",
@@ -66,6 +67,10 @@ TWINS = {
     "grid_events": "fmu_hinf.core.grid.communication_grid", "grid_locate": "fmu_hinf.core.grid.locate",
     "grid_most_steps": "fmu_hinf.core.grid.most_steps",
     "interpolate": "numpy.interp",
+    # detector.h: an adapting controller's change detector
+    "detector_fit": "fmu_hinf.core.adaptation.window_fit",
+    "detector_statistic": "fmu_hinf.core.adaptation.window_statistics",
+    "detector_threshold": "fmu_hinf.core.adaptation.detection_threshold",
 }
 """C routine → the Python routine it twins (dotted)."""
 
@@ -87,14 +92,19 @@ COMPARED_IN = {
                             "test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one",
                             "test_a_failed_native_design_says_what_the_python_design_says"),
     "stream_seed": ("test_every_purpose_and_path_draws_numpys_stream",),
+    "stream_seed_plain": ("test_a_plain_seed_draws_numpys_pcg64_of_it",),
+    "detector_fit": ("test_the_window_fit_and_its_rank_are_numpys",),
+    "detector_statistic": ("test_the_window_statistic_is_numpys",
+                           "test_a_window_statistic_with_no_spread_and_no_floor_is_singular"),
+    "detector_threshold": ("test_the_threshold_is_numpys_simulation_of_it",),
     "stream_normal": ("test_a_million_draws_equal_numpys_bit_for_bit",),
     "grid_events": ("test_the_native_grid_is_the_python_grid",),
     "grid_locate": ("test_the_native_grid_is_the_python_grid",),
 }
 """C routine → the tests of ``test_native_numerics`` that hold it to its twin."""
 
-TWINNED_MODULES = ("fmu_hinf.core.grid", "fmu_hinf.core.streams", "fmu_hinf.synthesis.lyapunov",
-                   "fmu_hinf.synthesis.riccati", "fmu_hinf.synthesis.pipeline")
+TWINNED_MODULES = ("fmu_hinf.core.grid", "fmu_hinf.core.streams", "fmu_hinf.core.adaptation",
+                   "fmu_hinf.synthesis.lyapunov", "fmu_hinf.synthesis.riccati", "fmu_hinf.synthesis.pipeline")
 """The Python modules the C numerics twin: each public routine in them has a C twin or a reason below."""
 
 PYTHON_ONLY = {
@@ -112,6 +122,10 @@ PYTHON_ONLY = {
     "fmu_hinf.synthesis.pipeline.design_from_estimate": "design_from_samples estimates and designs in one call",
     "fmu_hinf.synthesis.pipeline.design_for_reference": "an oracle of the studies, told the true Ar; no FMU has it",
     "fmu_hinf.synthesis.pipeline.design_scenario": "reads a Scenario; the FMU's parameters are its form in C",
+    "fmu_hinf.core.adaptation.ReferenceChange": "a scenario's record; the reference FMU's parameters are its form in C",
+    "fmu_hinf.core.adaptation.reference_change": "reads a scenario file's table",
+    "fmu_hinf.core.adaptation.AdaptationOptions": "its checks are the controller model's (model.c, not the numerics), "
+                                                  "held to these by test_native_adaptation's refusal tests",
 }
 """A public routine of a twinned module that has no C twin, and why."""
 
