@@ -131,6 +131,17 @@ def test_svd_matches_numpy(numerics, shape, rank_deficient):
     assert np.abs(V.T @ V - np.eye(shape[1])).max() <= 100 * max(shape) * EPS
 
 
+@pytest.mark.parametrize("column", [[0.2, 0.22, 0.7, 0.5, 0.5, 0.1], [1e-200, 3e-201], [1e200, -2e199, 5e199]])
+def test_svd_of_an_exactly_rank_one_matrix_converges(numerics, column):
+    # the rows of a constant reference's samples: once the other columns are rounding noise their squared norms
+    # underflowed in the convergence test (7.98e-157 for the first column), and the sweeps never ended
+    A = np.outer(np.ones(30), column)
+    status, U, s, V = numerics.svd(A)
+    assert status == LA_OK
+    assert np.abs(s - np.linalg.svd(A, compute_uv=False)).max() <= 100 * A.shape[0] * EPS * s[0]
+    assert np.abs(U * s @ V.T - A).max() <= 100 * A.shape[0] * EPS * s[0]
+
+
 @pytest.mark.parametrize("rank_deficient", [False, True])
 def test_least_squares_is_numpys_minimum_norm_solution(numerics, rank_deficient):
     rng = np.random.default_rng(3)
@@ -240,11 +251,14 @@ def test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one(numeric
     assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-10)
 
 
-@pytest.mark.parametrize("change", [{"rho": 0.1}, {"samples": "constant"}])
-def test_a_failed_native_design_says_what_the_python_design_says(numerics, scenarios, change):
-    scenario = scenarios["example1"]
+@pytest.mark.parametrize("name, change", [("example1", {"rho": 0.1}), ("example1", {"samples": "constant"}),
+                                          ("example3", {"samples": "constant"})])
+def test_a_failed_native_design_says_what_the_python_design_says(numerics, scenarios, name, change):
+    # a constant reference in Example 3: its samples span one direction of R^6 exactly, and the SVD of the
+    # least squares said "did not converge" where the Python design says Âr = 0 is not Hurwitz
+    scenario = scenarios[name]
     if change.get("samples") == "constant":  # Âr = 0: not Hurwitz
-        scenario = scenario.replace(Xr=np.ones_like(scenario.Xr))
+        scenario = scenario.replace(Xr=np.repeat(scenario.Xr[:, :1], scenario.Xr.shape[1], axis=1))
     rho = change.get("rho")
     status, message, _, _ = numerics.design(scenario, rho=rho)
     with pytest.raises(InputError) as info:

@@ -441,10 +441,16 @@ done:
 /* -- singular values: one-sided Jacobi --------------------------------------------------------- */
 
 int la_svd(int m, int n, const double *A, double *U, double *s, double *V) {
-    int sweep, i, j, k, converged = 0;
+    int sweep, i, j, k, converged = 0, exponent = 0;
+    double largest = la_norm_max(m * n, A);
     if (m < n) return LA_DOMAIN;
+    if (!isfinite(largest)) return LA_DOMAIN;
     la_copy(m * n, A, U);
     la_identity(n, V);
+    /* scale by a power of two (exactly) to entries below 1 in magnitude: no column's sum of squares overflows,
+       and none that matters underflows */
+    if (largest > 0.0) frexp(largest, &exponent);
+    for (k = 0; k < m * n; k++) U[k] = ldexp(U[k], -exponent);
     for (sweep = 0; sweep < 80 && !converged; sweep++) {
         converged = 1;
         for (i = 0; i < n - 1; i++)
@@ -455,7 +461,12 @@ int la_svd(int m, int n, const double *A, double *U, double *s, double *V) {
                     beta += AT(U, n, k, j) * AT(U, n, k, j);
                     gamma += AT(U, n, k, i) * AT(U, n, k, j);
                 }
-                if (gamma == 0.0 || fabs(gamma) <= DBL_EPSILON * sqrt(alpha * beta)) continue;
+                /* converged: the columns are orthogonal to working precision, or one of them is below the rounding
+                   of the other (a rotation would not change the larger, and the smaller is under lstsq's cutoff);
+                   rotating such noise again only shrinks it, sweep after sweep, until its square underflows */
+                if (gamma == 0.0 || fabs(gamma) <= DBL_EPSILON * sqrt(alpha) * sqrt(beta) ||
+                    fmin(alpha, beta) <= DBL_EPSILON * DBL_EPSILON * fmax(alpha, beta))
+                    continue;
                 converged = 0;
                 zeta = (beta - alpha) / (2.0 * gamma);
                 t = (zeta >= 0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
@@ -479,6 +490,7 @@ int la_svd(int m, int n, const double *A, double *U, double *s, double *V) {
         s[j] = sqrt(norm);
         if (s[j] > 0.0)
             for (k = 0; k < m; k++) AT(U, n, k, j) /= s[j];
+        s[j] = ldexp(s[j], exponent);
     }
     for (i = 0; i < n - 1; i++) { /* descending */
         int best = i;
