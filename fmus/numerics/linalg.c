@@ -10,34 +10,64 @@
 
 static void *workspace(size_t count) { return calloc(count ? count : 1, sizeof(double)); }
 
-void la_mul(int m, int k, int n, const double *A, const double *B, double *C) {
-    int i, j, l;
-    for (i = 0; i < m; i++)
-        for (j = 0; j < n; j++) {
-            double sum = 0.0;
-            for (l = 0; l < k; l++) sum += AT(A, k, i, l) * AT(B, n, l, j);
-            AT(C, n, i, j) = sum;
+/* C = op(A) B with op(A)(i, l) = A[i * row + l * column]: four rows of C at a time, so that each row of B is
+   loaded once for four rows of C (at these sizes the loads, not the arithmetic, bound a product), and every inner
+   loop runs along rows, which a compiler vectorizes without reordering any sum. */
+static void product(int m, int k, int n, const double *A, size_t row, size_t column, const double *B, double *C) {
+    int i = 0, j, l;
+    for (; i + 4 <= m; i += 4) {
+        double *c0 = C + (size_t)i * n, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n;
+        memset(c0, 0, sizeof(double) * 4 * (size_t)n);
+        for (l = 0; l < k; l++) {
+            const double *b = B + (size_t)l * n, *a = A + (size_t)i * row + (size_t)l * column;
+            double a0 = a[0], a1 = a[row], a2 = a[2 * row], a3 = a[3 * row];
+            for (j = 0; j < n; j++) {
+                double bj = b[j];
+                c0[j] += a0 * bj;
+                c1[j] += a1 * bj;
+                c2[j] += a2 * bj;
+                c3[j] += a3 * bj;
+            }
         }
+    }
+    for (; i < m; i++) {
+        double *c = C + (size_t)i * n;
+        memset(c, 0, sizeof(double) * (size_t)n);
+        for (l = 0; l < k; l++) {
+            const double *b = B + (size_t)l * n;
+            double a = A[(size_t)i * row + (size_t)l * column];
+            for (j = 0; j < n; j++) c[j] += a * b[j];
+        }
+    }
 }
 
-void la_mul_tn(int m, int k, int n, const double *A, const double *B, double *C) {
-    int i, j, l;
-    for (i = 0; i < m; i++)
-        for (j = 0; j < n; j++) {
-            double sum = 0.0;
-            for (l = 0; l < k; l++) sum += AT(A, m, l, i) * AT(B, n, l, j);
-            AT(C, n, i, j) = sum;
-        }
-}
+void la_mul(int m, int k, int n, const double *A, const double *B, double *C) { product(m, k, n, A, (size_t)k, 1, B, C); }
+
+void la_mul_tn(int m, int k, int n, const double *A, const double *B, double *C) { product(m, k, n, A, 1, (size_t)m, B, C); }
 
 void la_mul_nt(int m, int k, int n, const double *A, const double *B, double *C) {
     int i, j, l;
-    for (i = 0; i < m; i++)
-        for (j = 0; j < n; j++) {
-            double sum = 0.0;
-            for (l = 0; l < k; l++) sum += AT(A, k, i, l) * AT(B, k, j, l);
-            AT(C, n, i, j) = sum;
+    for (i = 0; i < m; i++) { /* rows of A against four rows of B at a time: independent sums in flight */
+        const double *a = A + (size_t)i * k;
+        double *c = C + (size_t)i * n;
+        for (j = 0; j + 4 <= n; j += 4) {
+            const double *b0 = B + (size_t)j * k, *b1 = b0 + k, *b2 = b1 + k, *b3 = b2 + k;
+            double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+            for (l = 0; l < k; l++) {
+                s0 += a[l] * b0[l];
+                s1 += a[l] * b1[l];
+                s2 += a[l] * b2[l];
+                s3 += a[l] * b3[l];
+            }
+            c[j] = s0, c[j + 1] = s1, c[j + 2] = s2, c[j + 3] = s3;
         }
+        for (; j < n; j++) {
+            const double *b = B + (size_t)j * k;
+            double sum = 0.0;
+            for (l = 0; l < k; l++) sum += a[l] * b[l];
+            c[j] = sum;
+        }
+    }
 }
 
 void la_congruence(int n, int m, const double *A, const double *X, double *C) {
@@ -46,6 +76,12 @@ void la_congruence(int n, int m, const double *A, const double *X, double *C) {
     la_mul(n, n, m, X, A, XA);
     la_mul_tn(m, n, m, A, XA, C);
     free(XA);
+}
+
+void la_transpose(int m, int n, const double *A, double *At) {
+    int i, j;
+    for (i = 0; i < m; i++)
+        for (j = 0; j < n; j++) AT(At, m, j, i) = AT(A, n, i, j);
 }
 
 void la_copy(int count, const double *source, double *target) { memmove(target, source, sizeof(double) * count); }
@@ -195,247 +231,560 @@ int la_cholesky(int n, double *A) {
     return LA_OK;
 }
 
-/* -- symmetric eigenvalues: cyclic Jacobi ------------------------------------------------------ */
+/* x <- c x + s y, y <- c y - s x over count entries spaced by stride */
+static void rotate(int count, double *x, double *y, size_t stride, double c, double s) {
+    int i;
+    for (i = 0; i < count; i++) {
+        double a = x[(size_t)i * stride], b = y[(size_t)i * stride];
+        x[(size_t)i * stride] = c * a + s * b;
+        y[(size_t)i * stride] = c * b - s * a;
+    }
+}
+
+/* -- symmetric eigenvalues: Householder to tridiagonal form, then implicit QL (EISPACK's tred2 and tql2) ---- */
+
+/* W holds the transpose of the matrix EISPACK works on (the same for a symmetric A), so every inner loop runs
+   along a row of W; on return its rows are the eigenvectors (with vectors), d the eigenvalues, e is scratch. */
+static int tridiagonal_ql(int n, double *W, double *d, double *e, int vectors) {
+    int i, j, k, l, m, iterations;
+    double f, g, h, hh, scale, tst1;
+    for (j = 0; j < n; j++) d[j] = AT(W, n, j, n - 1);
+    for (i = n - 1; i > 0; i--) { /* Householder reduction to tridiagonal form */
+        scale = 0.0, h = 0.0;
+        for (k = 0; k < i; k++) scale += fabs(d[k]);
+        if (scale == 0.0) {
+            e[i] = d[i - 1];
+            for (j = 0; j < i; j++) {
+                d[j] = AT(W, n, j, i - 1);
+                AT(W, n, j, i) = 0.0;
+                AT(W, n, i, j) = 0.0;
+            }
+        } else {
+            for (k = 0; k < i; k++) {
+                d[k] /= scale;
+                h += d[k] * d[k];
+            }
+            f = d[i - 1];
+            g = sqrt(h);
+            if (f > 0) g = -g;
+            e[i] = scale * g;
+            h -= f * g;
+            d[i - 1] = f - g;
+            for (j = 0; j < i; j++) e[j] = 0.0;
+            for (j = 0; j < i; j++) {
+                double *row = W + (size_t)j * n;
+                f = d[j];
+                AT(W, n, i, j) = f;
+                g = e[j] + row[j] * f;
+                for (k = j + 1; k <= i - 1; k++) {
+                    g += row[k] * d[k];
+                    e[k] += row[k] * f;
+                }
+                e[j] = g;
+            }
+            f = 0.0;
+            for (j = 0; j < i; j++) {
+                e[j] /= h;
+                f += e[j] * d[j];
+            }
+            hh = f / (h + h);
+            for (j = 0; j < i; j++) e[j] -= hh * d[j];
+            for (j = 0; j < i; j++) {
+                double *row = W + (size_t)j * n;
+                f = d[j], g = e[j];
+                for (k = j; k <= i - 1; k++) row[k] -= f * e[k] + g * d[k];
+                d[j] = AT(W, n, j, i - 1);
+                AT(W, n, j, i) = 0.0;
+            }
+        }
+        d[i] = h;
+    }
+    if (vectors) { /* accumulate the transformations */
+        for (i = 0; i < n - 1; i++) {
+            double *row_i = W + (size_t)i * n, *next = W + (size_t)(i + 1) * n;
+            AT(W, n, i, n - 1) = row_i[i];
+            row_i[i] = 1.0;
+            h = d[i + 1];
+            if (h != 0.0) {
+                for (k = 0; k <= i; k++) d[k] = next[k] / h;
+                for (j = 0; j <= i; j++) {
+                    double *row = W + (size_t)j * n;
+                    g = 0.0;
+                    for (k = 0; k <= i; k++) g += next[k] * row[k];
+                    for (k = 0; k <= i; k++) row[k] -= g * d[k];
+                }
+            }
+            for (k = 0; k <= i; k++) next[k] = 0.0;
+        }
+        for (j = 0; j < n; j++) {
+            d[j] = AT(W, n, j, n - 1);
+            AT(W, n, j, n - 1) = 0.0;
+        }
+        AT(W, n, n - 1, n - 1) = 1.0;
+    } else {
+        for (j = 0; j < n; j++) d[j] = AT(W, n, j, j);
+    }
+    e[0] = 0.0;
+    for (i = 1; i < n; i++) e[i - 1] = e[i]; /* implicit QL on the tridiagonal (d, e) */
+    e[n - 1] = 0.0;
+    f = 0.0, tst1 = 0.0;
+    for (l = 0; l < n; l++) {
+        tst1 = fmax(tst1, fabs(d[l]) + fabs(e[l]));
+        for (m = l; m < n - 1; m++)
+            if (fabs(e[m]) <= DBL_EPSILON * tst1) break;
+        iterations = 0;
+        if (m > l) {
+            do {
+                double p, r, c = 1.0, c2 = 1.0, c3 = 1.0, s = 0.0, s2 = 0.0, el1, dl1;
+                if (++iterations > 30) return LA_NOT_CONVERGED;
+                g = d[l];
+                p = (d[l + 1] - g) / (2.0 * e[l]);
+                r = hypot(p, 1.0);
+                if (p < 0) r = -r;
+                d[l] = e[l] / (p + r);
+                d[l + 1] = e[l] * (p + r);
+                dl1 = d[l + 1];
+                h = g - d[l];
+                for (i = l + 2; i < n; i++) d[i] -= h;
+                f += h;
+                p = d[m];
+                el1 = e[l + 1];
+                for (i = m - 1; i >= l; i--) {
+                    c3 = c2, c2 = c, s2 = s;
+                    g = c * e[i];
+                    h = c * p;
+                    r = hypot(p, e[i]);
+                    e[i + 1] = s * r;
+                    s = e[i] / r;
+                    c = p / r;
+                    p = c * d[i] - s * g;
+                    d[i + 1] = h + s * (c * g + s * d[i]);
+                    if (vectors) rotate(n, W + (size_t)(i + 1) * n, W + (size_t)i * n, 1, c, s);
+                }
+                p = -s * s2 * c3 * el1 * e[l] / dl1;
+                e[l] = s * p;
+                d[l] = c * p;
+            } while (fabs(e[l]) > DBL_EPSILON * tst1);
+        }
+        d[l] += f;
+        e[l] = 0.0;
+    }
+    return LA_OK;
+}
 
 int la_sym_eig(int n, const double *A, double *w, double *V) {
-    double *a = workspace((size_t)n * n), *v = V;
-    int sweep, p, q, k, owns_v = 0;
-    if (!a) return LA_NO_MEMORY;
-    if (!v) {
-        v = workspace((size_t)n * n);
-        owns_v = 1;
-        if (!v) {
-            free(a);
-            return LA_NO_MEMORY;
-        }
-    }
-    la_copy(n * n, A, a);
-    la_symmetrize(n, a);
-    la_identity(n, v);
-    for (sweep = 0; sweep < 100; sweep++) {
-        double off = 0.0, total = 0.0;
-        for (p = 0; p < n; p++)
-            for (q = 0; q < n; q++) {
-                total += AT(a, n, p, q) * AT(a, n, p, q);
-                if (p != q) off += AT(a, n, p, q) * AT(a, n, p, q);
-            }
-        if (off <= DBL_EPSILON * DBL_EPSILON * total * 1e-2 || off == 0.0) break;
-        for (p = 0; p < n - 1; p++)
-            for (q = p + 1; q < n; q++) {
-                double apq = AT(a, n, p, q), theta, t, c, s;
-                if (apq == 0.0) continue;
-                theta = (AT(a, n, q, q) - AT(a, n, p, p)) / (2.0 * apq);
-                t = (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
-                c = 1.0 / sqrt(t * t + 1.0);
-                s = t * c;
-                for (k = 0; k < n; k++) { /* columns p, q */
-                    double akp = AT(a, n, k, p), akq = AT(a, n, k, q);
-                    AT(a, n, k, p) = c * akp - s * akq;
-                    AT(a, n, k, q) = s * akp + c * akq;
-                }
-                for (k = 0; k < n; k++) { /* rows p, q */
-                    double apk = AT(a, n, p, k), aqk = AT(a, n, q, k);
-                    AT(a, n, p, k) = c * apk - s * aqk;
-                    AT(a, n, q, k) = s * apk + c * aqk;
-                }
-                AT(a, n, p, q) = AT(a, n, q, p) = 0.0;
-                for (k = 0; k < n; k++) {
-                    double vkp = AT(v, n, k, p), vkq = AT(v, n, k, q);
-                    AT(v, n, k, p) = c * vkp - s * vkq;
-                    AT(v, n, k, q) = s * vkp + c * vkq;
-                }
-            }
-    }
-    for (p = 0; p < n; p++) w[p] = AT(a, n, p, p);
-    for (p = 0; p < n - 1; p++) { /* ascending, eigenvectors along */
-        int best = p;
-        for (q = p + 1; q < n; q++)
-            if (w[q] < w[best]) best = q;
-        if (best != p) {
-            double swap = w[p];
-            w[p] = w[best];
-            w[best] = swap;
-            for (k = 0; k < n; k++) {
-                swap = AT(v, n, k, p);
-                AT(v, n, k, p) = AT(v, n, k, best);
-                AT(v, n, k, best) = swap;
+    double *W = workspace((size_t)n * n), *e = workspace((size_t)n);
+    int status = LA_NO_MEMORY, i, j, k;
+    if (W && e) {
+        for (i = 0; i < n; i++) /* the mean of A and A': exactly symmetric */
+            for (j = 0; j < n; j++) AT(W, n, i, j) = (AT(A, n, i, j) + AT(A, n, j, i)) / 2;
+        status = n ? tridiagonal_ql(n, W, w, e, V != NULL) : LA_OK;
+        for (i = 0; i + 1 < n; i++) { /* ascending, eigenvectors along */
+            int best = i;
+            for (j = i + 1; j < n; j++)
+                if (w[j] < w[best]) best = j;
+            if (best != i) {
+                double swap = w[i];
+                w[i] = w[best], w[best] = swap;
+                if (V)
+                    for (k = 0; k < n; k++) {
+                        swap = AT(W, n, i, k);
+                        AT(W, n, i, k) = AT(W, n, best, k);
+                        AT(W, n, best, k) = swap;
+                    }
             }
         }
+        if (V) la_transpose(n, n, W, V);
     }
-    free(a);
-    if (owns_v) free(v);
-    return sweep < 100 ? LA_OK : LA_NOT_CONVERGED;
+    free(W);
+    free(e);
+    return status;
 }
 
-/* -- general eigenvalues: Householder to Hessenberg form, then Francis double-shift QR --------- */
+/* -- real Schur form: Householder to Hessenberg form, then Francis double-shift QR (LAPACK's dlahqr) -------- */
 
-static void hessenberg(int n, double *a) {
+/* The Householder reflector I - tau [1; x][1; x]' that maps [alpha; x] (x has count - 1 entries) to [beta; 0]:
+   alpha receives beta, x the reflector's tail (LAPACK's dlarfg). */
+static void reflector(int count, double *alpha, double *x, double *tau) {
+    double norm = 0.0, beta, scale = 0.0;
+    int i;
+    *tau = 0.0;
+    if (count <= 1) return;
+    for (i = 0; i < count - 1; i++) scale = fmax(scale, fabs(x[i]));
+    if (scale == 0.0) return;
+    for (i = 0; i < count - 1; i++) norm += (x[i] / scale) * (x[i] / scale);
+    norm = scale * sqrt(norm);
+    beta = -copysign(hypot(*alpha, norm), *alpha);
+    *tau = (beta - *alpha) / beta;
+    for (i = 0; i < count - 1; i++) x[i] /= *alpha - beta;
+    *alpha = beta;
+}
+
+/* A = Z H Z' with H upper Hessenberg, in place; Zt (if not NULL) receives Z' (row-major: every update of Z is then a
+   row operation, as are the updates of H from the left). */
+static void hessenberg(int n, double *h, double *Zt, double *v) {
     int k, i, j;
-    double *v = workspace((size_t)n);
-    if (!v) return;
-    for (k = 0; k < n - 2; k++) {
-        double alpha = 0.0, norm, beta;
-        for (i = k + 1; i < n; i++) alpha += AT(a, n, i, k) * AT(a, n, i, k);
-        norm = sqrt(alpha);
-        if (norm == 0.0) continue;
-        if (AT(a, n, k + 1, k) > 0) norm = -norm;
-        for (i = 0; i < n; i++) v[i] = 0.0;
-        for (i = k + 1; i < n; i++) v[i] = AT(a, n, i, k);
-        v[k + 1] -= norm;
-        beta = 0.0;
-        for (i = k + 1; i < n; i++) beta += v[i] * v[i];
-        if (beta == 0.0) continue;
-        for (j = 0; j < n; j++) { /* a = (I - 2vv'/beta) a */
-            double dot = 0.0;
-            for (i = k + 1; i < n; i++) dot += v[i] * AT(a, n, i, j);
-            dot *= 2.0 / beta;
-            for (i = k + 1; i < n; i++) AT(a, n, i, j) -= dot * v[i];
+    if (Zt) la_identity(n, Zt);
+    for (k = 0; k + 2 < n; k++) {
+        int count = n - k - 1;
+        double tau, alpha = AT(h, n, k + 1, k);
+        for (i = 1; i < count; i++) v[i] = AT(h, n, k + 1 + i, k);
+        reflector(count, &alpha, v + 1, &tau);
+        if (tau == 0.0) continue;
+        v[0] = 1.0;
+        AT(h, n, k + 1, k) = alpha;
+        for (i = 1; i < count; i++) AT(h, n, k + 1 + i, k) = 0.0;
+        for (i = 0; i < n; i++) { /* h = h (I - tau v v') on columns k+1.. */
+            double *row = h + (size_t)i * n + k + 1, dot = 0.0;
+            for (j = 0; j < count; j++) dot += row[j] * v[j];
+            dot *= tau;
+            for (j = 0; j < count; j++) row[j] -= dot * v[j];
         }
-        for (i = 0; i < n; i++) { /* a = a (I - 2vv'/beta) */
-            double dot = 0.0;
-            for (j = k + 1; j < n; j++) dot += AT(a, n, i, j) * v[j];
-            dot *= 2.0 / beta;
-            for (j = k + 1; j < n; j++) AT(a, n, i, j) -= dot * v[j];
+        /* h = (I - tau v v') h and Zt = (I - tau v v') Zt on rows k+1..: w = v' rows, then rows -= tau v w */
+        for (i = 0; i < (Zt ? 2 : 1); i++) {
+            double *M = i == 0 ? h : Zt, *w = v + n;
+            int first = i == 0 ? k + 1 : 0, l;
+            for (j = first; j < n; j++) w[j] = 0.0;
+            for (l = 0; l < count; l++) {
+                const double *row = M + (size_t)(k + 1 + l) * n;
+                for (j = first; j < n; j++) w[j] += v[l] * row[j];
+            }
+            for (l = 0; l < count; l++) {
+                double *row = M + (size_t)(k + 1 + l) * n, factor = tau * v[l];
+                for (j = first; j < n; j++) row[j] -= factor * w[j];
+            }
         }
-        for (i = k + 2; i < n; i++) AT(a, n, i, k) = 0.0;
     }
-    free(v);
 }
 
-static double sign_of(double magnitude, double sign) { return sign >= 0 ? fabs(magnitude) : -fabs(magnitude); }
-
-int la_eigenvalues(int n, const double *A, double *wr, double *wi) {
-    double *h = workspace((size_t)n * n), anorm = 0.0, t = 0.0;
-    int nn, m, l, k, j, its, i, status = LA_OK;
-    if (!h) return LA_NO_MEMORY;
-    la_copy(n * n, A, h);
-    hessenberg(n, h);
-#define H(i, j) AT(h, n, (i) - 1, (j) - 1) /* 1-based inside the QR sweeps */
-    for (i = 1; i <= n; i++)
-        for (j = (i > 1 ? i - 1 : 1); j <= n; j++) anorm += fabs(H(i, j));
-    nn = n;
-    while (nn >= 1) {
-        its = 0;
-        do {
-            double x, y, w, z, p = 0, q = 0, r = 0, s, u, v;
-            for (l = nn; l >= 2; l--) {
-                s = fabs(H(l - 1, l - 1)) + fabs(H(l, l));
-                if (s == 0.0) s = anorm;
-                if (fabs(H(l, l - 1)) + s == s) {
-                    H(l, l - 1) = 0.0;
-                    break;
-                }
-            }
-            x = H(nn, nn);
-            if (l == nn) { /* one root */
-                wr[nn - 1] = x + t;
-                wi[nn - 1] = 0.0;
-                nn--;
-            } else {
-                y = H(nn - 1, nn - 1);
-                w = H(nn, nn - 1) * H(nn - 1, nn);
-                if (l == nn - 1) { /* two roots */
-                    p = 0.5 * (y - x);
-                    q = p * p + w;
-                    z = sqrt(fabs(q));
-                    x += t;
-                    if (q >= 0.0) {
-                        z = p + sign_of(z, p);
-                        wr[nn - 2] = wr[nn - 1] = x + z;
-                        if (z != 0.0) wr[nn - 1] = x - w / z;
-                        wi[nn - 2] = wi[nn - 1] = 0.0;
-                    } else {
-                        wr[nn - 2] = wr[nn - 1] = x + p;
-                        wi[nn - 2] = -z;
-                        wi[nn - 1] = z;
+/* The standardised Schur factorisation of a real 2x2 matrix [a b; c d] = [cs -sn; sn cs] [aa bb; cc dd] [cs sn; -sn cs]:
+   cc = 0 (real eigenvalues), or aa = dd and bb cc < 0 (a complex pair) (LAPACK's dlanv2). */
+static void standard_2x2(double *a, double *b, double *c, double *d, double *rt1r, double *rt1i, double *rt2r,
+                         double *rt2i, double *cs, double *sn) {
+    const double eps = DBL_EPSILON;
+    double temp, p, bcmax, bcmis, scale, z, tau, sigma, aa, bb, cc, dd;
+    *cs = 1.0, *sn = 0.0;
+    if (*c == 0.0) {
+    } else if (*b == 0.0) { /* swap rows and columns */
+        *cs = 0.0, *sn = 1.0;
+        temp = *d, *d = *a, *a = temp;
+        *b = -*c, *c = 0.0;
+    } else if (*a - *d == 0.0 && (*b > 0) != (*c > 0)) {
+    } else {
+        temp = *a - *d;
+        p = 0.5 * temp;
+        bcmax = fmax(fabs(*b), fabs(*c));
+        bcmis = fmin(fabs(*b), fabs(*c)) * copysign(1.0, *b) * copysign(1.0, *c);
+        scale = fmax(fabs(p), bcmax);
+        z = (p / scale) * p + (bcmax / scale) * bcmis;
+        if (z >= 4.0 * eps) { /* real eigenvalues: the upper triangular form */
+            z = p + copysign(sqrt(scale) * sqrt(z), p);
+            *a = *d + z;
+            *d -= (bcmax / z) * bcmis;
+            tau = hypot(*c, z);
+            *cs = z / tau, *sn = *c / tau;
+            *b -= *c, *c = 0.0;
+        } else { /* complex or nearly equal real eigenvalues: equal diagonal entries */
+            sigma = *b + *c;
+            tau = hypot(sigma, temp);
+            *cs = sqrt(0.5 * (1.0 + fabs(sigma) / tau));
+            *sn = -(p / (tau * *cs)) * copysign(1.0, sigma);
+            aa = *a * *cs + *b * *sn, bb = -*a * *sn + *b * *cs;
+            cc = *c * *cs + *d * *sn, dd = -*c * *sn + *d * *cs;
+            *a = aa * *cs + cc * *sn, *b = bb * *cs + dd * *sn;
+            *c = -aa * *sn + cc * *cs, *d = -bb * *sn + dd * *cs;
+            temp = 0.5 * (*a + *d);
+            *a = *d = temp;
+            if (*c != 0.0) {
+                if (*b != 0.0) {
+                    if ((*b > 0) == (*c > 0)) { /* real eigenvalues after all: reduce to upper triangular form */
+                        double sab = sqrt(fabs(*b)), sac = sqrt(fabs(*c)), cs1, sn1;
+                        p = copysign(sab * sac, *c);
+                        tau = 1.0 / sqrt(fabs(*b + *c));
+                        *a = temp + p, *d = temp - p;
+                        *b -= *c, *c = 0.0;
+                        cs1 = sab * tau, sn1 = sac * tau;
+                        temp = *cs * cs1 - *sn * sn1;
+                        *sn = *cs * sn1 + *sn * cs1;
+                        *cs = temp;
                     }
-                    nn -= 2;
                 } else {
-                    if (its == 60) {
-                        status = LA_NOT_CONVERGED;
-                        goto done;
+                    *b = -*c, *c = 0.0;
+                    temp = *cs, *cs = -*sn, *sn = temp;
+                }
+            }
+        }
+    }
+    *rt1r = *a, *rt2r = *d;
+    *rt1i = *c == 0.0 ? 0.0 : sqrt(fabs(*b)) * sqrt(fabs(*c));
+    *rt2i = -*rt1i;
+}
+
+/* Francis double-shift QR on the Hessenberg h (LAPACK's dlahqr, with its deflation test and exceptional shifts):
+   full: h becomes the quasi-triangular Schur form (otherwise only the eigenvalues are wanted); Zt (if not NULL) is
+   updated by the transformations (as Z'). */
+static int francis(int n, double *h, double *Zt, int full, double *wr, double *wi) {
+    const double ulp = DBL_EPSILON, small = DBL_MIN * ((double)n / ulp);
+    int i = n - 1, kdefl = 0, its, k, l, m, j, itmax = 30 * (n > 10 ? n : 10);
+#define H(r, c) AT(h, n, r, c)
+    for (k = 0; k + 3 < n; k++) H(k + 2, k) = 0.0, H(k + 3, k) = 0.0;
+    if (n >= 3) H(n - 1, n - 3) = 0.0;
+    while (i >= 0) {
+        int first, last, converged = 0;
+        double v[3];
+        l = 0;
+        for (its = 0; its <= itmax; its++) {
+            double h11, h12, h21, h22, s, rt1r, rt1i, rt2r, rt2i;
+            for (k = i; k > l; k--) { /* a negligible subdiagonal entry */
+                double tst;
+                if (fabs(H(k, k - 1)) <= small) break;
+                tst = fabs(H(k - 1, k - 1)) + fabs(H(k, k));
+                if (tst == 0.0) {
+                    if (k - 2 >= 0) tst += fabs(H(k - 1, k - 2));
+                    if (k + 1 < n) tst += fabs(H(k + 1, k));
+                }
+                if (fabs(H(k, k - 1)) <= ulp * tst) { /* Ahues and Tisseur's conservative test */
+                    double ab = fmax(fabs(H(k, k - 1)), fabs(H(k - 1, k))), ba = fmin(fabs(H(k, k - 1)), fabs(H(k - 1, k)));
+                    double aa = fmax(fabs(H(k, k)), fabs(H(k - 1, k - 1) - H(k, k)));
+                    double bb = fmin(fabs(H(k, k)), fabs(H(k - 1, k - 1) - H(k, k)));
+                    s = aa + ab;
+                    if (ba * (ab / s) <= fmax(small, ulp * (bb * (aa / s)))) break;
+                }
+            }
+            l = k;
+            if (l > 0) H(l, l - 1) = 0.0;
+            if (l >= i - 1) {
+                converged = 1;
+                break;
+            }
+            kdefl++;
+            first = full ? 0 : l;
+            last = full ? n - 1 : i;
+            if (kdefl % 20 == 0) { /* exceptional shifts, from the bottom and from the top of the active block */
+                s = fabs(H(i, i - 1)) + fabs(H(i - 1, i - 2));
+                h11 = 0.75 * s + H(i, i), h12 = -0.4375 * s, h21 = s, h22 = h11;
+            } else if (kdefl % 10 == 0) {
+                s = fabs(H(l + 1, l)) + fabs(H(l + 2, l + 1));
+                h11 = 0.75 * s + H(l, l), h12 = -0.4375 * s, h21 = s, h22 = h11;
+            } else {
+                h11 = H(i - 1, i - 1), h21 = H(i, i - 1), h12 = H(i - 1, i), h22 = H(i, i);
+            }
+            s = fabs(h11) + fabs(h12) + fabs(h21) + fabs(h22);
+            if (s == 0.0) {
+                rt1r = rt1i = rt2r = rt2i = 0.0;
+            } else {
+                double tr, det, rtdisc;
+                h11 /= s, h21 /= s, h12 /= s, h22 /= s;
+                tr = (h11 + h22) / 2;
+                det = (h11 - tr) * (h22 - tr) - h12 * h21;
+                rtdisc = sqrt(fabs(det));
+                if (det >= 0.0) { /* a complex conjugate pair of shifts */
+                    rt1r = rt2r = tr * s;
+                    rt1i = rtdisc * s, rt2i = -rt1i;
+                } else { /* real shifts: the one nearer h22, twice */
+                    rt1r = tr + rtdisc, rt2r = tr - rtdisc;
+                    rt1r = rt2r = (fabs(rt1r - h22) <= fabs(rt2r - h22) ? rt1r : rt2r) * s;
+                    rt1i = rt2i = 0.0;
+                }
+            }
+            for (m = i - 2; m >= l; m--) { /* two consecutive small subdiagonal entries */
+                double h21s = H(m + 1, m), h00, h01;
+                s = fabs(H(m, m) - rt2r) + fabs(rt2i) + fabs(h21s);
+                h21s /= s;
+                v[0] = h21s * H(m, m + 1) + (H(m, m) - rt1r) * ((H(m, m) - rt2r) / s) - rt1i * (rt2i / s);
+                v[1] = h21s * (H(m, m) + H(m + 1, m + 1) - rt1r - rt2r);
+                v[2] = h21s * H(m + 2, m + 1);
+                s = fabs(v[0]) + fabs(v[1]) + fabs(v[2]);
+                v[0] /= s, v[1] /= s, v[2] /= s;
+                if (m == l) break;
+                h00 = fabs(H(m, m - 1)) * (fabs(v[1]) + fabs(v[2]));
+                h01 = fabs(v[0]) * (fabs(H(m - 1, m - 1)) + fabs(H(m, m)) + fabs(H(m + 1, m + 1)));
+                if (h00 <= ulp * h01) break;
+            }
+            for (k = m; k < i; k++) { /* the double-shift step: chase the bulge */
+                int nr = i - k + 1 < 3 ? i - k + 1 : 3, stop = k + 3 < i ? k + 3 : i;
+                double t1, t2, t3, v2, v3;
+                if (k > m) {
+                    v[0] = H(k, k - 1), v[1] = H(k + 1, k - 1);
+                    if (nr == 3) v[2] = H(k + 2, k - 1);
+                }
+                reflector(nr, v, v + 1, &t1);
+                if (k > m) {
+                    H(k, k - 1) = v[0], H(k + 1, k - 1) = 0.0;
+                    if (k < i - 1) H(k + 2, k - 1) = 0.0;
+                } else if (m > l) {
+                    H(k, k - 1) *= 1.0 - t1; /* not -H(k, k-1): v[1], v[2] may have underflowed */
+                }
+                v2 = v[1], t2 = t1 * v2;
+                if (nr == 3) {
+                    double *r0 = h + (size_t)k * n, *r1 = r0 + n, *r2 = r1 + n;
+                    v3 = v[2], t3 = t1 * v3;
+                    for (j = k; j <= last; j++) {
+                        double sum = r0[j] + v2 * r1[j] + v3 * r2[j];
+                        r0[j] -= sum * t1, r1[j] -= sum * t2, r2[j] -= sum * t3;
                     }
-                    if (its == 10 || its == 20) { /* exceptional shift */
-                        t += x;
-                        for (i = 1; i <= nn; i++) H(i, i) -= x;
-                        s = fabs(H(nn, nn - 1)) + fabs(H(nn - 1, nn - 2));
-                        y = x = 0.75 * s;
-                        w = -0.4375 * s * s;
+                    for (j = first; j <= stop; j++) {
+                        double *row = h + (size_t)j * n + k, sum = row[0] + v2 * row[1] + v3 * row[2];
+                        row[0] -= sum * t1, row[1] -= sum * t2, row[2] -= sum * t3;
                     }
-                    ++its;
-                    for (m = nn - 2; m >= l; m--) {
-                        z = H(m, m);
-                        r = x - z;
-                        s = y - z;
-                        p = (r * s - w) / H(m + 1, m) + H(m, m + 1);
-                        q = H(m + 1, m + 1) - z - r - s;
-                        r = H(m + 2, m + 1);
-                        s = fabs(p) + fabs(q) + fabs(r);
-                        p /= s;
-                        q /= s;
-                        r /= s;
-                        if (m == l) break;
-                        u = fabs(H(m, m - 1)) * (fabs(q) + fabs(r));
-                        v = fabs(p) * (fabs(H(m - 1, m - 1)) + fabs(z) + fabs(H(m + 1, m + 1)));
-                        if (u + v == v) break;
-                    }
-                    for (i = m + 2; i <= nn; i++) {
-                        H(i, i - 2) = 0.0;
-                        if (i != m + 2) H(i, i - 3) = 0.0;
-                    }
-                    for (k = m; k <= nn - 1; k++) {
-                        if (k != m) {
-                            p = H(k, k - 1);
-                            q = H(k + 1, k - 1);
-                            r = (k != nn - 1) ? H(k + 2, k - 1) : 0.0;
-                            if ((x = fabs(p) + fabs(q) + fabs(r)) != 0.0) {
-                                p /= x;
-                                q /= x;
-                                r /= x;
-                            }
+                    if (Zt) {
+                        double *z0 = Zt + (size_t)k * n, *z1 = z0 + n, *z2 = z1 + n;
+                        for (j = 0; j < n; j++) {
+                            double sum = z0[j] + v2 * z1[j] + v3 * z2[j];
+                            z0[j] -= sum * t1, z1[j] -= sum * t2, z2[j] -= sum * t3;
                         }
-                        if ((s = sign_of(sqrt(p * p + q * q + r * r), p)) != 0.0) {
-                            int last;
-                            if (k == m) {
-                                if (l != m) H(k, k - 1) = -H(k, k - 1);
-                            } else {
-                                H(k, k - 1) = -s * x;
-                            }
-                            p += s;
-                            x = p / s;
-                            y = q / s;
-                            z = r / s;
-                            q /= p;
-                            r /= p;
-                            for (j = k; j <= nn; j++) {
-                                p = H(k, j) + q * H(k + 1, j);
-                                if (k != nn - 1) {
-                                    p += r * H(k + 2, j);
-                                    H(k + 2, j) -= p * z;
-                                }
-                                H(k + 1, j) -= p * y;
-                                H(k, j) -= p * x;
-                            }
-                            last = nn < k + 3 ? nn : k + 3;
-                            for (i = l; i <= last; i++) {
-                                p = x * H(i, k) + y * H(i, k + 1);
-                                if (k != nn - 1) {
-                                    p += z * H(i, k + 2);
-                                    H(i, k + 2) -= p * r;
-                                }
-                                H(i, k + 1) -= p * q;
-                                H(i, k) -= p;
-                            }
+                    }
+                } else if (nr == 2) {
+                    double *r0 = h + (size_t)k * n, *r1 = r0 + n;
+                    for (j = k; j <= last; j++) {
+                        double sum = r0[j] + v2 * r1[j];
+                        r0[j] -= sum * t1, r1[j] -= sum * t2;
+                    }
+                    for (j = first; j <= i; j++) {
+                        double *row = h + (size_t)j * n + k, sum = row[0] + v2 * row[1];
+                        row[0] -= sum * t1, row[1] -= sum * t2;
+                    }
+                    if (Zt) {
+                        double *z0 = Zt + (size_t)k * n, *z1 = z0 + n;
+                        for (j = 0; j < n; j++) {
+                            double sum = z0[j] + v2 * z1[j];
+                            z0[j] -= sum * t1, z1[j] -= sum * t2;
                         }
                     }
                 }
             }
-        } while (nn >= 1 && l < nn - 1);
+        }
+        if (!converged) return LA_NOT_CONVERGED;
+        if (l == i) {
+            wr[i] = H(i, i), wi[i] = 0.0;
+        } else { /* a 2x2 block: standardise it, and carry the rotation through the rest of the form */
+            double cs, sn;
+            standard_2x2(&H(i - 1, i - 1), &H(i - 1, i), &H(i, i - 1), &H(i, i), &wr[i - 1], &wi[i - 1], &wr[i],
+                         &wi[i], &cs, &sn);
+            if (full) {
+                if (i + 1 < n) rotate(n - 1 - i, &H(i - 1, i + 1), &H(i, i + 1), 1, cs, sn);
+                rotate(i - 1, &H(0, i - 1), &H(0, i), (size_t)n, cs, sn);
+            }
+            if (Zt) rotate(n, Zt + (size_t)(i - 1) * n, Zt + (size_t)i * n, 1, cs, sn);
+        }
+        kdefl = 0;
+        i = l - 1;
     }
 #undef H
-done:
-    free(h);
+    return LA_OK;
+}
+
+int la_schur(int n, const double *A, double *T, double *U, double *wr, double *wi) {
+    double *v = workspace(2 * (size_t)n), *Zt = U ? workspace((size_t)n * n) : NULL;
+    int status = LA_NO_MEMORY, i, j;
+    if (v && (Zt || !U)) {
+        if (T != A) la_copy(n * n, A, T);
+        hessenberg(n, T, Zt, v);
+        status = francis(n, T, Zt, 1, wr, wi);
+        for (i = 0; i < n; i++) /* below the blocks, exactly zero */
+            for (j = 0; j + 1 < i; j++) AT(T, n, i, j) = 0.0;
+        if (U) la_transpose(n, n, Zt, U);
+    }
+    free(v);
+    free(Zt);
     return status;
+}
+
+int la_eigenvalues(int n, const double *A, double *wr, double *wi) {
+    double *h = workspace((size_t)n * n), *v = workspace(2 * (size_t)n);
+    int status = LA_NO_MEMORY;
+    if (h && v) {
+        la_copy(n * n, A, h);
+        hessenberg(n, h, NULL, v);
+        status = francis(n, h, NULL, 0, wr, wi);
+    }
+    free(h);
+    free(v);
+    return status;
+}
+
+/* -- Lyapunov equations on a real Schur form (Bartels and Stewart) --------------------------------- */
+
+/* y (count = rows x cols <= 4, row by row) with T_KK' Y + Y T_LL = R for the diagonal blocks at k and l of T; a
+   pivot below smallest is replaced by it, as LAPACK's dlasy2 does, so a nearly singular block gives a large
+   solution instead of a division by zero. */
+static void small_sylvester(int n, const double *T, int k, int rows, int l, int cols, double smallest, double *y) {
+    double M[4][5];
+    int count = rows * cols, a, b, c, d, order[4], row, column;
+    for (a = 0; a < rows; a++)
+        for (b = 0; b < cols; b++) {
+            double *equation = M[a * cols + b];
+            for (c = 0; c < count; c++) equation[c] = 0.0;
+            for (c = 0; c < rows; c++) equation[c * cols + b] += AT(T, n, k + c, k + a);
+            for (d = 0; d < cols; d++) equation[a * cols + d] += AT(T, n, l + d, l + b);
+            equation[count] = y[a * cols + b];
+        }
+    for (c = 0; c < count; c++) order[c] = c;
+    for (c = 0; c < count; c++) { /* complete pivoting */
+        int best_row = c, best_column = c;
+        double best = -1.0, pivot;
+        for (row = c; row < count; row++)
+            for (column = c; column < count; column++)
+                if (fabs(M[row][column]) > best) best = fabs(M[row][column]), best_row = row, best_column = column;
+        for (column = 0; column <= count; column++) {
+            double swap = M[c][column];
+            M[c][column] = M[best_row][column], M[best_row][column] = swap;
+        }
+        for (row = 0; row < count; row++) {
+            double swap = M[row][c];
+            M[row][c] = M[row][best_column], M[row][best_column] = swap;
+        }
+        a = order[c], order[c] = order[best_column], order[best_column] = a;
+        if (fabs(M[c][c]) < smallest) M[c][c] = M[c][c] < 0 ? -smallest : smallest;
+        pivot = M[c][c];
+        for (row = c + 1; row < count; row++) {
+            double factor = M[row][c] / pivot;
+            for (column = c; column <= count; column++) M[row][column] -= factor * M[c][column];
+        }
+    }
+    for (c = count - 1; c >= 0; c--) {
+        double sum = M[c][count];
+        for (column = c + 1; column < count; column++) sum -= M[c][column] * M[column][count];
+        M[c][count] = sum / M[c][c];
+    }
+    for (c = 0; c < count; c++) y[order[c]] = M[c][count];
+}
+
+/* Row by row, the upper triangle: row l of X holds X(l, k) = X(k, l) for k >= l, so every update is a whole row of
+   T or of X scaled by one number, and the half below the diagonal is the mirror. */
+void la_lyapunov_schur(int n, const double *T, const double *C, double *X) {
+    double smallest = DBL_MIN * ((double)n * n / DBL_EPSILON), y[4];
+    int l, size, k, ksize, r, j, i, a, b;
+    smallest = fmax(smallest, DBL_EPSILON * la_norm_max(n * n, T));
+    if (X != C) la_copy(n * n, C, X);
+    for (l = 0; l < n; l += size) {
+        size = l + 1 < n && AT(T, n, l + 1, l) != 0.0 ? 2 : 1;
+        for (r = l; r < l + size; r++) { /* the rows and columns of X already known */
+            double *x = X + (size_t)r * n;
+            for (j = 0; j < l; j++) {
+                const double *t = T + (size_t)j * n, *known = X + (size_t)j * n;
+                double tjr = t[r], xjr = known[r];
+                for (k = l; k < n; k++) x[k] -= tjr * known[k] + xjr * t[k];
+            }
+        }
+        for (k = l; k < n; k += ksize) { /* block forward substitution down the rows */
+            ksize = k + 1 < n && AT(T, n, k + 1, k) != 0.0 ? 2 : 1;
+            for (a = 0; a < ksize; a++)
+                for (b = 0; b < size; b++) y[a * size + b] = AT(X, n, l + b, k + a);
+            small_sylvester(n, T, k, ksize, l, size, smallest, y);
+            for (a = 0; a < ksize; a++)
+                for (b = 0; b < size; b++) AT(X, n, l + b, k + a) = y[a * size + b];
+            for (i = k; i < k + ksize; i++) {
+                const double *t = T + (size_t)i * n;
+                for (r = l; r < l + size; r++) {
+                    double *x = X + (size_t)r * n, factor = x[i];
+                    for (j = k + ksize; j < n; j++) x[j] -= t[j] * factor;
+                }
+            }
+        }
+    }
+    for (i = 0; i < n; i++)
+        for (j = 0; j < i; j++) AT(X, n, i, j) = AT(X, n, j, i);
 }
 
 /* -- singular values: one-sided Jacobi --------------------------------------------------------- */

@@ -13,13 +13,16 @@
 #define LA_NO_MEMORY 3
 #define LA_DOMAIN 4
 
-/* C (m x n) = A (m x k) B (k x n); the variants take A or B transposed (the stored shapes are k x m, n x k). */
+/* C (m x n) = A (m x k) B (k x n); the variants take A or B transposed (the stored shapes are k x m, n x k).
+   C must not overlap A or B. */
 void la_mul(int m, int k, int n, const double *A, const double *B, double *C);
 void la_mul_tn(int m, int k, int n, const double *A, const double *B, double *C);
 void la_mul_nt(int m, int k, int n, const double *A, const double *B, double *C);
 /* C (m x m) = A' X A for A (n x m), X (n x n). */
 void la_congruence(int n, int m, const double *A, const double *X, double *C);
 void la_copy(int count, const double *source, double *target);
+/* At (n x m) = A' for A (m x n); they must not overlap. */
+void la_transpose(int m, int n, const double *A, double *At);
 void la_identity(int n, double *I);
 void la_symmetrize(int n, double *A);
 double la_norm_max(int count, const double *A);
@@ -42,6 +45,13 @@ int la_cholesky(int n, double *A);
 int la_sym_eig(int n, const double *A, double *w, double *V);
 /* Eigenvalues of a general real matrix: real parts wr, imaginary parts wi. */
 int la_eigenvalues(int n, const double *A, double *wr, double *wi);
+/* Real Schur form A = U T U': T quasi-upper-triangular, each 2x2 block a complex pair with equal diagonal entries
+   (so the diagonal of T holds every eigenvalue's real part), the eigenvalues wr + i wi along it. T may be A; U may
+   be NULL. */
+int la_schur(int n, const double *A, double *T, double *U, double *wr, double *wi);
+/* The symmetric X with T'X + XT = C for the T of a real Schur form and a symmetric C (X may be C). Nearly singular
+   blocks are perturbed as in LAPACK's dtrsyl: a large solution rather than a division by zero. */
+void la_lyapunov_schur(int n, const double *T, const double *C, double *X);
 /* Singular value decomposition A = U diag(s) V' of an m x n matrix, m >= n (U m x n, V n x n, s descending). */
 int la_svd(int m, int n, const double *A, double *U, double *s, double *V);
 /* Minimum-norm least squares: X (n x r) minimising |A X - B| for A (m x n, m >= n), B (m x r), with
