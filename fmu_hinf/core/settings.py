@@ -41,6 +41,8 @@ class NumericalSettings:
     kronecker_limit: int = _setting(12, "largest size solved by one dense Kronecker solve")
     max_sweeps: int = _setting(40, "fixed-point sweeps allowed before the Krylov solver takes over")
     lyapunov_rtol: float = _setting(1e-13, "relative tolerance of a generalised Lyapunov solve")
+    gmres_restart: int = _setting(60, "GMRES on the generalised Lyapunov operator: steps before a restart")
+    gmres_cycles: int = _setting(200, "GMRES on the generalised Lyapunov operator: restart cycles allowed")
     # -- Riccati (Newton) route ------------------------------------------------------------------
     newton_rtol: float = _setting(1e-11, "Newton's method on H(P) = -eps I stops at this residual (relative)")
     newton_steps: int = _setting(60, "Newton steps allowed to a cold start")

@@ -109,54 +109,93 @@ def _solve_kronecker(A: np.ndarray, N: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return unpack(solution, A.shape[0])
 
 
-def _solve_schur(A: np.ndarray, N: np.ndarray, Q: np.ndarray, tol: float, max_iterations: int) -> np.ndarray:
-    # Sweeps X ← lyap(A, Q + N'XN) on one real Schur form of A; they contract exactly when
-    # (A, N) is mean-square stable (A Hurwitz). Near the stability boundary the contraction is
-    # slow, and GMRES on the same preconditioned operator takes over once the measured
-    # contraction rate says the sweeps would need more than MAX_SWEEPS.
-    T, U = scipy.linalg.schur(A, output="real")
-    # LAPACK standardises 2x2 Schur blocks to equal diagonals, so diag(T) holds every real part
-    if np.diag(T).max() >= 0:
-        raise LyapunovFailure("A is not Hurwitz")
-    Qs, Ns = U.T @ Q @ U, U.T @ N @ U
-    size = A.shape[0]
+class LyapunovOperator:
+    """``X ↦ A'X + XA + N'XN`` on one real Schur form ``A = U T U'`` (the ``"schur"`` method of
+    :func:`solve_generalized_lyapunov`), for any number of right-hand sides.
 
-    def inverse_lyapunov(C: np.ndarray) -> np.ndarray:  # Y with T'Y + YT = C
-        Y, scale, info = dtrsyl(T, T, C, trana="T", tranb="N", isgn=1)
+    ``hurwitz=False`` accepts an A that is not Hurwitz: the equation then still has its unique solution as long
+    as no two eigenvalues of A add up to 0 (Newton's method on a fold crosses the stability boundary).
+
+    Raises
+    ------
+    LyapunovFailure
+        If A is not Hurwitz (unless ``hurwitz=False``).
+    """
+
+    def __init__(self, A: np.ndarray, N: np.ndarray, *, hurwitz: bool = True):
+        self.T, self.U = scipy.linalg.schur(np.asarray(A, dtype=float), output="real")
+        # LAPACK standardises 2x2 Schur blocks to equal diagonals, so diag(T) holds every real part
+        if hurwitz and np.diag(self.T).max() >= 0:
+            raise LyapunovFailure("A is not Hurwitz")
+        self.Ns = self.U.T @ np.asarray(N, dtype=float) @ self.U
+        self.size = self.T.shape[0]
+
+    def inverse_lyapunov(self, C: np.ndarray) -> np.ndarray:
+        """Y with T'Y + YT = C (Schur coordinates)."""
+        Y, scale, info = dtrsyl(self.T, self.T, C, trana="T", tranb="N", isgn=1)
         if info < 0:
             raise LyapunovFailure(f"LAPACK dtrsyl failed (info={info})")
         return Y / scale
 
-    X = inverse_lyapunov(-Qs)
-    previous = None
-    for _ in range(MAX_SWEEPS):
-        Y = inverse_lyapunov(-(Qs + Ns.T @ X @ Ns))
-        step = float(np.abs(Y - X).max())
-        X = Y
-        goal = tol * max(1.0, float(np.abs(X).max()))
-        if step <= goal:
-            return U @ X @ U.T
-        if not np.isfinite(step):
-            break
-        if previous is not None:
-            ratio = step / previous
-            if ratio >= 1 or np.log(goal / step) / np.log(ratio) > MAX_SWEEPS:
+    def preconditioned(self, X: np.ndarray) -> np.ndarray:
+        """``X + L⁻¹(Ns'XNs)`` (Schur coordinates): the operator divided by its drift part."""
+        return X + self.inverse_lyapunov(self.Ns.T @ X @ self.Ns)
+
+    def solve(self, Q, *, tol: float = NUMERICS.lyapunov_rtol, max_iterations: int = NUMERICS.gmres_cycles):
+        """The symmetric X with ``A'X + XA + N'XN + Q = 0``.
+
+        Sweeps ``X ← lyap(A, Q + N'XN)``; they contract exactly when (A, N) is mean-square stable (A Hurwitz).
+        Near the stability boundary the contraction is slow, and GMRES on the same preconditioned operator takes
+        over once the measured contraction rate says the sweeps would need more than MAX_SWEEPS.
+
+        Raises
+        ------
+        LyapunovFailure
+            If the sweeps and GMRES find no solution.
+        """
+        U = self.U
+        Qs = U.T @ np.asarray(Q, dtype=float) @ U
+        X = self.inverse_lyapunov(-Qs)
+        previous = None
+        for _ in range(MAX_SWEEPS):
+            Y = self.inverse_lyapunov(-(Qs + self.Ns.T @ X @ self.Ns))
+            step = float(np.abs(Y - X).max())
+            X = Y
+            goal = tol * max(1.0, float(np.abs(X).max()))
+            if step <= goal:
+                return _symmetric(U @ X @ U.T)
+            if not np.isfinite(step):
                 break
-        previous = step
-    # (I + G) X = −L⁻¹(Q) with G(X) = L⁻¹(N'XN)
-    operator = scipy.sparse.linalg.LinearOperator(
-        (size * size, size * size), dtype=float,
-        matvec=lambda v: v + inverse_lyapunov(Ns.T @ v.reshape(size, size) @ Ns).ravel())
-    rhs = inverse_lyapunov(-Qs).ravel()
-    solution, info = scipy.sparse.linalg.gmres(operator, rhs, x0=X.ravel(), rtol=tol, atol=0.0,
-                                               restart=min(size * size, 60), maxiter=max_iterations)
-    if info != 0:
-        raise LyapunovFailure(f"GMRES did not converge (info={info}): the operator is (nearly) singular")
-    return U @ solution.reshape(size, size) @ U.T
+            if previous is not None:
+                ratio = step / previous
+                if ratio >= 1 or np.log(goal / step) / np.log(ratio) > MAX_SWEEPS:
+                    break
+            previous = step
+        solution, info = self._gmres(-Qs, X, tol, max_iterations)  # (I + G) X = −L⁻¹(Q), G(X) = L⁻¹(N'XN)
+        if info != 0:
+            raise LyapunovFailure(f"GMRES did not converge (info={info}): the operator is (nearly) singular")
+        return _symmetric(U @ solution @ U.T)
+
+    def _gmres(self, C: np.ndarray, start: np.ndarray, tol: float, max_iterations: int):
+        size = self.size
+        operator = scipy.sparse.linalg.LinearOperator(
+            (size * size, size * size), dtype=float,
+            matvec=lambda v: self.preconditioned(v.reshape(size, size)).ravel())
+        solution, info = scipy.sparse.linalg.gmres(operator, self.inverse_lyapunov(C).ravel(), x0=start.ravel(),
+                                                   rtol=tol, atol=0.0,
+                                                   restart=min(size * size, NUMERICS.gmres_restart),
+                                                   maxiter=max_iterations)
+        return solution.reshape(size, size), info
+
+
+def _symmetric(X: np.ndarray) -> np.ndarray:
+    if not np.all(np.isfinite(X)):
+        raise LyapunovFailure("the solution is not finite")
+    return (X + X.T) / 2
 
 
 def solve_generalized_lyapunov(A, N, Q, *, method: str = "auto", tol: float = NUMERICS.lyapunov_rtol,
-                               max_iterations: int = 200) -> np.ndarray:
+                               max_iterations: int = NUMERICS.gmres_cycles) -> np.ndarray:
     """Solve ``A'X + XA + N'XN + Q = 0`` for symmetric X.
 
     Parameters
@@ -193,14 +232,10 @@ def solve_generalized_lyapunov(A, N, Q, *, method: str = "auto", tol: float = NU
     if method == "auto":
         method = "kronecker" if A.shape[0] <= KRONECKER_LIMIT else "schur"
     if method == "kronecker":
-        X = _solve_kronecker(A, N, Q)
-    elif method == "schur":
-        X = _solve_schur(A, N, Q, tol, max_iterations)
-    else:
-        raise InputError("method", f"unknown method {method!r}; choose auto, kronecker or schur")
-    if not np.all(np.isfinite(X)):
-        raise LyapunovFailure("the solution is not finite")
-    return (X + X.T) / 2
+        return _symmetric(_solve_kronecker(A, N, Q))
+    if method == "schur":
+        return LyapunovOperator(A, N).solve(Q, tol=tol, max_iterations=max_iterations)
+    raise InputError("method", f"unknown method {method!r}; choose auto, kronecker or schur")
 
 
 def mean_square_stable(A, N) -> bool:

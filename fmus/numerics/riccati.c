@@ -10,7 +10,10 @@
 #include "linalg.h"
 
 #define AT(M, cols, i, j) ((M)[(size_t)(i) * (size_t)(cols) + (size_t)(j)])
-#define MAX_SWEEPS 40
+#define MAX_SWEEPS 40       /* from core.settings */
+#define LYAPUNOV_RTOL 1e-13  /* from core.settings */
+#define GMRES_RESTART 60     /* from core.settings */
+#define GMRES_CYCLES 200     /* from core.settings */
 
 static double *matrix(size_t rows, size_t cols) { return (double *)calloc((rows * cols) > 0 ? rows * cols : 1, sizeof(double)); }
 
@@ -72,81 +75,170 @@ static int kronecker_solve(int m, const double *A, const double *N, const double
     return status;
 }
 
-/* A'X + XA + C = 0 for A Hurwitz, by the matrix sign function (Roberts' iteration with determinant scaling). */
-static int lyapunov(int m, const double *A, const double *C, double *X) {
+/* The operator X -> A'X + XA + N'XN on one real Schur form A = U T U', in its coordinates (Ns = U'NU). */
+typedef struct {
+    int m;
+    double *T, *U, *Ns, *work;
+} Lyapunov;
+
+static void free_lyapunov(Lyapunov *op) {
+    free(op->T), free(op->U), free(op->Ns), free(op->work);
+    memset(op, 0, sizeof *op);
+}
+
+/* LA_DOMAIN when hurwitz and A is not Hurwitz (then the operator is not stable): the diagonal of T holds every real
+   part. Without the check the equation still has its unique solution unless two eigenvalues of A add up to 0 (Newton's
+   method on a fold crosses the stability boundary). */
+static int lyapunov_factor(int m, const double *A, const double *N, int hurwitz, Lyapunov *op) {
     size_t size = (size_t)m * m;
-    double *F = matrix(size, 1), *G = matrix(size, 1), *Fi = matrix(size, 1), *work = matrix(size, 1);
-    double *LU = matrix(size, 1);
-    int *piv = (int *)calloc((size_t)m + 1, sizeof(int));
-    int iteration, i, status = LA_NO_MEMORY;
-    if (!F || !G || !Fi || !work || !LU || !piv) goto done;
-    for (i = 0; i < m; i++) { /* F = A' */
-        int j;
-        for (j = 0; j < m; j++) AT(F, m, i, j) = AT(A, m, j, i);
-    }
-    la_copy(m * m, C, G);
-    for (iteration = 0; iteration < 100; iteration++) {
-        double logdet = 0.0, scale, change = 0.0;
-        la_copy(m * m, F, LU);
-        if ((status = la_lu_factor(m, LU, piv)) != LA_OK) goto done;
-        for (i = 0; i < m; i++) logdet += log(fabs(AT(LU, m, i, i)));
-        scale = exp(logdet / m);
-        la_identity(m, Fi);
-        la_lu_solve(m, LU, piv, Fi, m);
-        /* G <- (G / c + c F^-1 G F^-T) / 2 ;  F <- (F / c + c F^-1) / 2 */
-        la_mul(m, m, m, Fi, G, work);
-        la_mul_nt(m, m, m, work, Fi, X);
-        for (i = 0; i < m * m; i++) G[i] = 0.5 * (G[i] / scale + scale * X[i]);
-        for (i = 0; i < m * m; i++) {
-            double next = 0.5 * (F[i] / scale + scale * Fi[i]);
-            change += fabs(next - F[i]);
-            F[i] = next;
-        }
-        if (!la_all_finite(m * m, G)) {
-            status = LA_SINGULAR;
-            goto done;
-        }
-        if (change <= 1e-14 * m) break;
-    }
-    for (i = 0; i < m * m; i++) X[i] = 0.5 * G[i];
-    la_symmetrize(m, X);
-    /* the sign of a Hurwitz matrix is -I; anything else means A was not Hurwitz */
-    for (i = 0; i < m * m; i++)
-        if (fabs(F[i] + (i % (m + 1) == 0 ? 1.0 : 0.0)) > 1e-8) {
+    double *wr = matrix((size_t)m, 2);
+    int i, status = LA_NO_MEMORY;
+    op->m = m;
+    op->T = matrix(size, 1), op->U = matrix(size, 1), op->Ns = matrix(size, 1), op->work = matrix(size, 1);
+    if (!wr || !op->T || !op->U || !op->Ns || !op->work) goto done;
+    if ((status = la_schur(m, A, op->T, op->U, wr, wr + m)) != LA_OK) goto done;
+    for (i = 0; i < m && hurwitz; i++)
+        if (AT(op->T, m, i, i) >= 0.0) {
             status = LA_DOMAIN;
             goto done;
         }
-    status = LA_OK;
+    la_mul(m, m, m, N, op->U, op->work);
+    la_mul_tn(m, m, m, op->U, op->work, op->Ns);
 done:
-    free(F);
-    free(G);
-    free(Fi);
-    free(work);
-    free(LU);
-    free(piv);
+    free(wr);
     return status;
 }
 
-/* X <- lyap(A, Q + N'XN) until it settles; a dense solve takes over when the sweeps contract slowly. */
-static int sweeps(int m, const double *A, const double *N, const double *Q, double *X) {
+/* Y = U'XU (to = 1) or UXU' (to = 0) */
+static void change_basis(const Lyapunov *op, const double *X, double *Y, int to) {
+    int m = op->m;
+    if (to) {
+        la_mul(m, m, m, X, op->U, op->work);
+        la_mul_tn(m, m, m, op->U, op->work, Y);
+    } else {
+        la_mul_nt(m, m, m, X, op->U, op->work);
+        la_mul(m, m, m, op->U, op->work, Y);
+    }
+}
+
+/* out = Ns'XNs, the diffusion part in Schur coordinates */
+static void diffusion(const Lyapunov *op, const double *X, double *out) {
+    la_mul(op->m, op->m, op->m, X, op->Ns, op->work);
+    la_mul_tn(op->m, op->m, op->m, op->Ns, op->work, out);
+}
+
+/* Y = C - Ns'XNs in Schur coordinates (Y may be C) */
+static void minus_diffusion(const Lyapunov *op, const double *C, const double *X, double *Y, double *scratch) {
+    int i;
+    diffusion(op, X, scratch);
+    for (i = 0; i < op->m * op->m; i++) Y[i] = C[i] - scratch[i];
+}
+
+typedef struct {
+    const Lyapunov *op;
+    double *scratch;
+} Preconditioned;
+
+/* v -> v + L^-1(Ns'VNs), L(Y) = T'Y + YT: the operator the sweeps iterate, for GMRES */
+static void preconditioned(void *context, const double *v, double *out) {
+    const Preconditioned *c = (const Preconditioned *)context;
+    int i;
+    diffusion(c->op, v, c->scratch);
+    la_lyapunov_schur(c->op->m, c->op->T, c->scratch, out);
+    for (i = 0; i < c->op->m * c->op->m; i++) out[i] += v[i];
+}
+
+/* Restarted GMRES (modified Gram-Schmidt, Givens rotations) for apply(x) = b from x, as scipy's gmres with
+   rtol = tol, atol = 0: converged when |b - apply(x)| <= tol |b|; cycles of at most `restart` steps. */
+static int gmres(int count, void (*apply)(void *, const double *, double *), void *context, const double *b,
+                 double *x, double tol, int restart, int cycles) {
+    double *V = matrix((size_t)(restart + 1), (size_t)count), *H = matrix((size_t)(restart + 1), (size_t)restart);
+    double *g = matrix((size_t)(restart + 1), 1), *cs = matrix((size_t)restart, 1), *sn = matrix((size_t)restart, 1);
+    double *y = matrix((size_t)restart, 1), goal;
+    int cycle, i, j, k, status = LA_NO_MEMORY;
+    if (!V || !H || !g || !cs || !sn || !y) goto done;
+    goal = tol * la_norm_fro(count, b);
+    status = LA_NOT_CONVERGED;
+    for (cycle = 0; cycle < cycles; cycle++) {
+        double beta;
+        int steps = 0;
+        apply(context, x, V);
+        for (i = 0; i < count; i++) V[i] = b[i] - V[i];
+        beta = la_norm_fro(count, V);
+        if (!isfinite(beta)) break;
+        if (beta <= goal) {
+            status = LA_OK;
+            break;
+        }
+        for (i = 0; i < count; i++) V[i] /= beta;
+        memset(g, 0, sizeof(double) * (size_t)(restart + 1));
+        g[0] = beta;
+        for (j = 0; j < restart; j++) {
+            double *w = V + (size_t)(j + 1) * count, norm;
+            apply(context, V + (size_t)j * count, w);
+            for (k = 0; k <= j; k++) {
+                const double *v = V + (size_t)k * count;
+                double dot = 0.0;
+                for (i = 0; i < count; i++) dot += w[i] * v[i];
+                AT(H, restart, k, j) = dot;
+                for (i = 0; i < count; i++) w[i] -= dot * v[i];
+            }
+            norm = la_norm_fro(count, w);
+            AT(H, restart, j + 1, j) = norm;
+            for (k = 0; k < j; k++) { /* the earlier rotations, then a new one that zeroes H(j+1, j) */
+                double a = AT(H, restart, k, j), c = AT(H, restart, k + 1, j);
+                AT(H, restart, k, j) = cs[k] * a + sn[k] * c;
+                AT(H, restart, k + 1, j) = -sn[k] * a + cs[k] * c;
+            }
+            {
+                double a = AT(H, restart, j, j), r = hypot(a, norm);
+                cs[j] = r > 0.0 ? a / r : 1.0, sn[j] = r > 0.0 ? norm / r : 0.0;
+                AT(H, restart, j, j) = r, AT(H, restart, j + 1, j) = 0.0;
+                g[j + 1] = -sn[j] * g[j], g[j] = cs[j] * g[j];
+            }
+            steps = j + 1;
+            if (fabs(g[j + 1]) <= goal || !(norm > 0.0)) break;
+            for (i = 0; i < count; i++) w[i] /= norm;
+        }
+        for (j = steps - 1; j >= 0; j--) { /* x += V y with H y = g, H upper triangular */
+            double sum = g[j];
+            for (k = j + 1; k < steps; k++) sum -= AT(H, restart, j, k) * y[k];
+            y[j] = sum / AT(H, restart, j, j);
+        }
+        for (j = 0; j < steps; j++) {
+            const double *v = V + (size_t)j * count;
+            for (i = 0; i < count; i++) x[i] += y[j] * v[i];
+        }
+    }
+done:
+    free(V), free(H), free(g), free(cs), free(sn), free(y);
+    return status;
+}
+
+/* A'X + XA + N'XN + Q = 0 on one Schur form (fmu_hinf.synthesis.lyapunov's "schur" method): sweeps
+   X <- L^-1(-Q - N'XN); they contract exactly when (A, N) is mean-square stable, and GMRES on the same
+   preconditioned operator takes over once the measured rate says the sweeps would need more than MAX_SWEEPS. */
+static int schur_solve(const Lyapunov *op, const double *Q, double *X) {
+    int m = op->m, sweep, i, status = LA_NO_MEMORY;
     size_t size = (size_t)m * m;
-    double *C = matrix(size, 1), *Y = matrix(size, 1), previous = -1.0;
-    int sweep, i, status = LA_NO_MEMORY;
-    if (!C || !Y) goto done;
-    if ((status = lyapunov(m, A, Q, X)) != LA_OK) goto done;
+    double *Qs = matrix(size, 1), *Y = matrix(size, 1), *Z = matrix(size, 1), previous = -1.0;
+    if (!Qs || !Y || !Z) goto done;
+    change_basis(op, Q, Qs, 1);
+    for (i = 0; i < m * m; i++) Qs[i] = -Qs[i];
+    la_lyapunov_schur(m, op->T, Qs, Y); /* X = L^-1(-Qs), Y as scratch */
+    la_copy(m * m, Y, Z);
     for (sweep = 0; sweep < MAX_SWEEPS; sweep++) {
         double step = 0.0, goal;
-        la_congruence(m, m, N, X, C);
-        for (i = 0; i < m * m; i++) C[i] += Q[i];
-        if ((status = lyapunov(m, A, C, Y)) != LA_OK) goto done;
+        minus_diffusion(op, Qs, Z, Y, X);
+        la_lyapunov_schur(m, op->T, Y, Y);
         for (i = 0; i < m * m; i++) {
-            if (fabs(Y[i] - X[i]) > step) step = fabs(Y[i] - X[i]);
-            X[i] = Y[i];
+            step = fmax(step, fabs(Y[i] - Z[i]));
+            Z[i] = Y[i];
         }
-        goal = 1e-13 * fmax(1.0, la_norm_max(m * m, X));
+        goal = LYAPUNOV_RTOL * fmax(1.0, la_norm_max(m * m, Z));
         if (step <= goal) {
             status = LA_OK;
-            goto done;
+            goto found;
         }
         if (!isfinite(step)) break;
         if (previous > 0.0) {
@@ -155,17 +247,35 @@ static int sweeps(int m, const double *A, const double *N, const double *Q, doub
         }
         previous = step;
     }
-    status = kronecker_solve(m, A, N, Q, X);
+    {
+        Preconditioned context;
+        context.op = op, context.scratch = X;
+        la_lyapunov_schur(m, op->T, Qs, Y); /* (I + G) X = L^-1(-Qs), from the last sweep */
+        status = gmres(m * m, preconditioned, &context, Y, Z, LYAPUNOV_RTOL, m * m < GMRES_RESTART ? m * m : GMRES_RESTART,
+                       GMRES_CYCLES);
+        if (status != LA_OK) status = LA_SINGULAR;
+    }
+found:
+    if (status == LA_OK) change_basis(op, Z, X, 0);
 done:
-    free(C);
+    free(Qs);
     free(Y);
+    free(Z);
     return status;
 }
 
 int gl_solve(int m, const double *A, const double *N, const double *Q, double *X, int kronecker) {
     int status;
     if (kronecker < 0) kronecker = m <= KRONECKER_LIMIT;
-    status = kronecker ? kronecker_solve(m, A, N, Q, X) : sweeps(m, A, N, Q, X);
+    if (kronecker) {
+        status = kronecker_solve(m, A, N, Q, X);
+    } else {
+        Lyapunov op;
+        memset(&op, 0, sizeof op);
+        status = lyapunov_factor(m, A, N, 1, &op);
+        if (status == LA_OK) status = schur_solve(&op, Q, X);
+        free_lyapunov(&op);
+    }
     if (status == LA_OK && !la_all_finite(m * m, X)) status = LA_NOT_CONVERGED;
     if (status == LA_OK) la_symmetrize(m, X);
     return status;
