@@ -17,7 +17,8 @@ from fmu_hinf.core.grid import communication_grid
 from fmu_hinf.core.streams import BROWNIAN, DISTURBANCE, path_generator
 from fmu_hinf.synthesis.lyapunov import mean_square_stable, solve_generalized_lyapunov
 from fmu_hinf.synthesis.pipeline import design_scenario
-from fmu_hinf.synthesis.riccati import find_fold
+from fmu_hinf.core.systems import AugmentedSystem, Plant
+from fmu_hinf.synthesis.riccati import FOLD_LIMIT, find_fold
 
 EPS = np.finfo(float).eps
 
@@ -222,6 +223,28 @@ def test_the_fold_of_theorem_3_equals_the_python_fold(numerics, designs, name):
         assert result.rho == pytest.approx(fold.rho, rel=1e-12)
         assert np.abs(P - fold.P).max() <= 1e-8 * np.abs(fold.P).max()
         assert np.abs(S - fold.S).max() <= 1e-6
+
+
+def operator_route_system(n: int, seed: int) -> AugmentedSystem:
+    """A random stable plant of n states whose augmented system (2n) is above the dense fold limit."""
+    rng = np.random.default_rng(seed)
+    plant = Plant(A=random_stable(n, rng) / np.sqrt(n), B=rng.standard_normal((n, 2)), B1=rng.standard_normal((n, 1)),
+                  A1=0.02 * rng.standard_normal((n, n)) / np.sqrt(n), B2=rng.standard_normal((n, 1)), x0=np.ones(n))
+    return AugmentedSystem(plant, random_stable(n, rng) / np.sqrt(n), np.ones((n, 1)), np.eye(n), np.eye(2))
+
+
+@pytest.mark.parametrize("effort", [False, True])
+def test_above_the_dense_limit_the_native_fold_equals_the_python_fold(numerics, effort):
+    system = operator_route_system(15, 0)
+    assert 2 * system.n > FOLD_LIMIT
+    for K3 in (np.zeros((2, 15)), 0.1 * np.ones((2, 15)), -0.05 * np.ones((2, 15))):
+        h = system.theorem3(K3, effort=effort)
+        status, result, P, S = numerics.find_fold(h, 1.0, 1e-6)
+        fold = find_fold(h, 1.0, margin=1e-6)
+        assert status == 0 and result.newton_steps > 0 and fold.newton_steps > 0
+        assert result.rho == pytest.approx(fold.rho, rel=1e-12)
+        assert np.abs(P - fold.P).max() <= 1e-9 * np.abs(fold.P).max()
+        assert np.abs(S - fold.S).max() <= 1e-7
 
 
 @pytest.mark.parametrize("name", EXAMPLES)

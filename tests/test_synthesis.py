@@ -175,14 +175,31 @@ def test_a_warm_fold_takes_at_most_three_newton_steps(systems):
     assert nearby.rho == pytest.approx(find_fold(system.theorem3(K * (1 + 1e-4), effort=True), 0.9).rho, rel=1e-13)
 
 
-def test_above_the_newton_limit_the_fold_is_bisected(systems, monkeypatch):
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_above_the_dense_limit_newton_runs_on_the_operator_and_finds_the_same_fold(systems, monkeypatch, name):
+    system = systems[name]
+    K = np.zeros((system.plant.nu, system.n))
+    for inequality in (system.theorem3(K), system.theorem3(K, effort=True)):
+        dense = find_fold(inequality, 1.0)
+        monkeypatch.setattr(riccati, "FOLD_LIMIT", 0)
+        operator = find_fold(inequality, 1.0)
+        monkeypatch.undo()
+        assert operator.newton_steps > 0 and operator.phi is not None
+        assert operator.rho == pytest.approx(dense.rho, rel=1e-13)
+        assert np.abs(operator.P - dense.P).max() <= 1e-9 * np.abs(dense.P).max()
+        assert np.abs(operator.S - dense.S).max() <= 1e-7
+
+
+def test_where_newton_fails_the_fold_is_bisected(systems, monkeypatch):
     inequality = systems["example2"].theorem3(np.zeros((3, 3)))
     newton = find_fold(inequality, 1.0)
-    monkeypatch.setattr(riccati, "FOLD_LIMIT", 0)
-    bisected = find_fold(inequality, 1.0)
-    assert bisected.newton_steps == 0 and bisected.phi is None
-    assert bisected.rho >= newton.rho and bisected.rho == pytest.approx(newton.rho, rel=2e-9)
-    assert np.abs(bisected.S - newton.S).max() < 1e-3
+    for limit in (24, 0):  # the dense and the operator route
+        monkeypatch.setattr(riccati, "FOLD_LIMIT", limit)
+        monkeypatch.setattr(riccati, "FOLD_STEPS", 0)
+        bisected = find_fold(inequality, 1.0)
+        assert bisected.newton_steps == 0 and bisected.phi is None
+        assert bisected.rho >= newton.rho and bisected.rho == pytest.approx(newton.rho, rel=2e-9)
+        assert np.abs(bisected.S - newton.S).max() < 1e-3
 
 
 def test_lmi_gain_from_theorem2_works_too(systems):

@@ -57,6 +57,25 @@ class NumericalSettings:
     fold_steps: int = _setting(30, "Newton steps allowed on the fold")
     fold_start_rtol: float = _setting(1e-3, "relative width of the bracket that starts Newton's method on the fold")
     fold_bisection_rtol: float = _setting(1e-9, "relative width of the bracket where the fold is bisected")
+    fold_shift: float = _setting(1e-8, "relative shift of the closed-loop operator that tests a fold for the "
+                                       "stabilising one")
+    fold_approach_rtol: float = _setting(0.1, "above the fold limit: the predicted relative distance to the fold at "
+                                              "which Newton's method takes over from following the branch")
+    fold_approach_steps: int = _setting(40, "above the fold limit: Riccati solves allowed to follow the branch "
+                                            "towards the fold")
+    fold_approach_rounds: int = _setting(3, "above the fold limit: starts Newton's method on the fold gets, each "
+                                            "ten times closer than the last, before the bisection")
+    fold_operator_rtol: float = _setting(1e-10, "above the fold limit: Newton's method on the fold stops at a step "
+                                                "of this relative size (the next would be below the solves' noise)")
+    fold_gmres_rtol: float = _setting(1e-10, "above the fold limit: relative residual of GMRES on a Newton step's "
+                                             "extended system")
+    fold_gmres_cycles: int = _setting(1, "above the fold limit: GMRES restart cycles allowed to a Newton step or to a "
+                                         "solve of the fold's test")
+    fold_preconditioner_gap: float = _setting(1e-6, "above the fold limit: the drift that preconditions a Newton "
+                                                    "step is shifted to keep its eigenvalues this far (relative to "
+                                                    "max |Ac|) left of 0, where its Lyapunov operator would be singular")
+    fold_test_rtol: float = _setting(1e-6, "above the fold limit: relative residual aimed at by the solves of the "
+                                           "fold's test (whose outcome is verified, not trusted)")
     # -- Theorem 3 optimisers --------------------------------------------------------------------
     slack: float = _setting(1e-3, "the min-norm design aims at rho / (1 + slack): the certificate keeps a margin")
     budget: int = _setting(200, "iterations allowed to the Theorem 3 optimisers")

@@ -130,6 +130,10 @@ class LyapunovOperator:
         self.Ns = self.U.T @ np.asarray(N, dtype=float) @ self.U
         self.size = self.T.shape[0]
 
+    def shift(self, sigma: float) -> None:
+        """Make this the operator of A − σI: its Schur form is T − σI on the same U."""
+        self.T = self.T - sigma * np.eye(self.size)
+
     def inverse_lyapunov(self, C: np.ndarray) -> np.ndarray:
         """Y with T'Y + YT = C (Schur coordinates)."""
         Y, scale, info = dtrsyl(self.T, self.T, C, trana="T", tranb="N", isgn=1)
@@ -175,6 +179,22 @@ class LyapunovOperator:
         if info != 0:
             raise LyapunovFailure(f"GMRES did not converge (info={info}): the operator is (nearly) singular")
         return _symmetric(U @ solution @ U.T)
+
+    def approximate(self, Q, *, tol: float, max_iterations: int) -> np.ndarray:
+        """X with ``|A'X + XA + N'XN + Q| ≤ tol |Q|`` (in packed coordinates), or GMRES's last iterate when the
+        budget runs out first: near a singular operator the attainable accuracy is far above the rounding, and a
+        caller that only needs the sign of the residual checks it itself. GMRES runs on ``Y ↦ Y + N'L⁻¹(Y)N``,
+        preconditioned from the right, so its residual is the equation's own, and on symmetric matrices only
+        (where the operator may be nearly singular on an antisymmetric direction as well); X = L⁻¹(Y)."""
+        U, size = self.U, self.size
+        Qs = U.T @ np.asarray(Q, dtype=float) @ U
+        count = size * (size + 1) // 2
+        operator = scipy.sparse.linalg.LinearOperator(
+            (count, count), dtype=float,
+            matvec=lambda v: v + pack(self.Ns.T @ self.inverse_lyapunov(unpack(v, size)) @ self.Ns))
+        solution, _ = scipy.sparse.linalg.gmres(operator, -pack(Qs), x0=-pack(Qs), rtol=tol, atol=0.0,
+                                                restart=min(count, NUMERICS.gmres_restart), maxiter=max_iterations)
+        return _symmetric(U @ self.inverse_lyapunov(unpack(solution, size)) @ U.T)
 
     def _gmres(self, C: np.ndarray, start: np.ndarray, tol: float, max_iterations: int):
         size = self.size

@@ -11,13 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse.linalg
 
 from ..core.errors import InputError, NumericalError
 from ..core.options import DEFAULT_MARGIN
 from ..core.settings import NUMERICS
 from ..core.systems import DissipationInequality
-from .lyapunov import (LyapunovFailure, mean_square_stable, pack, packed_operator, solve_generalized_lyapunov,
-                       symmetric_packing, unpack)
+from .lyapunov import (LyapunovFailure, LyapunovOperator, mean_square_stable, pack, packed_operator,
+                       solve_generalized_lyapunov, symmetric_packing, unpack)
 
 BISECTION_STEPS = NUMERICS.bisection_steps
 """Newton steps allowed to a warm-started trial inside the ρ bisection."""
@@ -27,8 +28,8 @@ COVARIANCE_KRONECKER_LIMIT = NUMERICS.covariance_kronecker_limit
 """Largest size for which :func:`boundary_covariance` uses the dense Kronecker solve."""
 
 FOLD_LIMIT = NUMERICS.fold_limit
-"""Largest size for which :func:`find_fold` runs Newton's method on the fold (its Jacobian has m(m+1) + 1 rows);
-larger sizes bisect to :data:`FOLD_BISECTION_RTOL`."""
+"""Largest size for which :func:`find_fold` solves Newton's steps on the fold with their dense Jacobian (m(m+1) + 1
+rows); larger sizes solve them on the closed-loop operator (four generalized Lyapunov solves a step)."""
 
 FOLD_STEPS = NUMERICS.fold_steps
 """Newton steps allowed on the fold."""
@@ -37,7 +38,31 @@ FOLD_START_RTOL = NUMERICS.fold_start_rtol
 """Relative width of the bisection bracket that starts Newton's method on the fold."""
 
 FOLD_BISECTION_RTOL = NUMERICS.fold_bisection_rtol
-"""Relative width of the bisection bracket where Newton's method on the fold is not used or fails."""
+"""Relative width of the bisection bracket where Newton's method on the fold fails."""
+
+FOLD_SHIFT = NUMERICS.fold_shift
+"""Relative shift δ of the closed-loop operator J: a fold is the stabilising one when J − δ is stable."""
+
+FOLD_APPROACH_RTOL = NUMERICS.fold_approach_rtol
+"""Above :data:`FOLD_LIMIT`: Newton's method on the fold starts once the branch's model puts the fold this close."""
+
+FOLD_APPROACH_STEPS = NUMERICS.fold_approach_steps
+"""Above :data:`FOLD_LIMIT`: Riccati solves allowed to follow the branch towards the fold."""
+
+FOLD_APPROACH_ROUNDS = NUMERICS.fold_approach_rounds
+"""Above :data:`FOLD_LIMIT`: starts for Newton's method, each ten times closer to the fold, before the bisection."""
+
+FOLD_OPERATOR_RTOL = NUMERICS.fold_operator_rtol
+"""Above :data:`FOLD_LIMIT`: Newton's method on the fold stops at a step this small (relative)."""
+
+FOLD_GMRES_RTOL, FOLD_GMRES_CYCLES = NUMERICS.fold_gmres_rtol, NUMERICS.fold_gmres_cycles
+"""Above :data:`FOLD_LIMIT`: GMRES on a Newton step's extended system, its relative residual and restart cycles."""
+
+FOLD_PRECONDITIONER_GAP = NUMERICS.fold_preconditioner_gap
+"""Above :data:`FOLD_LIMIT`: the preconditioning drift's eigenvalues stay this far (relative) left of 0."""
+
+FOLD_TEST_RTOL = NUMERICS.fold_test_rtol
+"""Above :data:`FOLD_LIMIT`: the relative residual the solves of the fold's test aim at."""
 
 
 class RiccatiFailure(NumericalError):
@@ -217,6 +242,18 @@ def _newton(inequality: DissipationInequality, rho: float, P: np.ndarray, margin
     return RiccatiSolution(P, float(rho), epsilon, iteration, residual)
 
 
+def _first_feasible(inequality: DissipationInequality, rho_start: float,
+                    margin: float) -> tuple[float, RiccatiSolution]:
+    """The first of ρ_start, 2ρ_start, 4ρ_start, … with a stabilising solution, and the solution there."""
+    high = float(rho_start)
+    for _ in range(60):
+        try:
+            return high, solve_riccati(inequality, high, margin=margin)
+        except RiccatiFailure:
+            high *= 2
+    raise RiccatiFailure(f"no feasible ρ found up to {high:.3g}")
+
+
 def min_rho_riccati(inequality: DissipationInequality, rho_start: float, *, rtol: float = NUMERICS.min_rho_rtol,
                     margin: float = DEFAULT_MARGIN, low_guess: float | None = None) -> tuple[float, RiccatiSolution]:
     """Smallest ρ with a stabilising solution, by bisection on Newton's method.
@@ -247,15 +284,7 @@ def min_rho_riccati(inequality: DissipationInequality, rho_start: float, *, rtol
     solution also decreases in ρ, every feasible P gives the lower bound
     ``ρ* ≥ sqrt(λmax(B2'PB2))`` (M(P) must stay positive definite below).
     """
-    high, best = float(rho_start), None
-    for _ in range(60):
-        try:
-            best = solve_riccati(inequality, high, margin=margin)
-            break
-        except RiccatiFailure:
-            high *= 2
-    if best is None:
-        raise RiccatiFailure(f"no feasible ρ found up to {high:.3g}")
+    high, best = _first_feasible(inequality, rho_start, margin)
 
     def lower_bound(P: np.ndarray) -> float:
         return float(np.sqrt(max(np.linalg.eigvalsh(inequality.B2.T @ P @ inequality.B2).max(), 0.0)))
@@ -370,8 +399,13 @@ def find_fold(inequality: DissipationInequality, rho_start: float, *, margin: fl
     ``D_γF = −L'L``, ``D_P(Jφ)[X] = E'X + XE + F'XA1c + A1c'XF`` with ``E = B1Lφ``, ``F = B2Lφ``,
     ``Lφ = M⁻¹(B1'φ + B2'φA1c)``, and ``D_γ(Jφ) = −(Lφ'L + L'Lφ)``. The start is a coarse bisection
     (or ``warm``). The end point is accepted only if M(P) > 0 and every other eigenvalue of J lies in the
-    open left half-plane — the fold of the *stabilising* branch, not of another one; otherwise, and above
-    :data:`FOLD_LIMIT`, a fine bisection decides.
+    open left half-plane — the fold of the *stabilising* branch, not of another one; otherwise a fine bisection
+    decides.
+
+    Above :data:`FOLD_LIMIT` the Jacobian (m(m+1) + 1 rows) is never formed: each step runs GMRES on the
+    extended system, preconditioned by the drift part of J on one Schur form (:func:`_fold_newton_operator`),
+    and the cold start follows the stabilising branch with its exact derivatives instead of bisecting
+    (:func:`_approach_fold`).
 
     References
     ----------
@@ -395,15 +429,20 @@ def find_fold(inequality: DissipationInequality, rho_start: float, *, margin: fl
     if inequality.has_control:
         raise InputError("inequality", "find_fold needs a bounded-real inequality (no control player)")
     epsilon = _absolute_margin(inequality, margin)
-    if inequality.size <= FOLD_LIMIT:
-        if warm is not None and warm.phi is not None:
-            fold = _fold_newton(inequality, epsilon, warm.P, warm.rho ** 2, warm.phi)
-            if fold is not None:
-                return fold
-            rho_start = warm.rho * 1.01
+    dense = inequality.size <= FOLD_LIMIT
+    newton = _fold_newton if dense else _fold_newton_operator
+    if warm is not None and warm.phi is not None:
+        fold = newton(inequality, epsilon, warm.P, warm.rho ** 2, warm.phi)
+        if fold is not None:
+            return fold
+        rho_start = warm.rho * 1.01
+    if dense:
         rho, solution = min_rho_riccati(inequality, rho_start, rtol=FOLD_START_RTOL, margin=margin)
-        fold = _fold_newton(inequality, epsilon, solution.P, rho ** 2,
-                            _null_direction(inequality, solution.P, rho ** 2))
+        starts = [(solution.P, rho ** 2, _null_direction(inequality, solution.P, rho ** 2))]
+    else:
+        starts = _approach_fold(inequality, rho_start, margin)
+    for start in starts:
+        fold = newton(inequality, epsilon, *start)
         if fold is not None:
             return fold
     rho, solution = min_rho_riccati(inequality, rho_start, rtol=FOLD_BISECTION_RTOL, margin=margin)
@@ -485,7 +524,7 @@ def _accept_fold(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma:
     J = packed_operator(A_closed, A1_closed, A1_closed / 2)
     # the operator is resolvent-positive: its rightmost eigenvalue is below δ exactly when J − δ maps some
     # X > 0 to −I; the null vector φ puts 0 in the spectrum, so 0 is the rightmost eigenvalue
-    shifted = J - 1e-8 * np.abs(J).max() * np.eye(weights.size)
+    shifted = J - FOLD_SHIFT * np.abs(J).max() * np.eye(weights.size)
     try:
         np.linalg.cholesky(M)
         factors = scipy.linalg.lu_factor(shifted, check_finite=True)
@@ -499,3 +538,172 @@ def _accept_fold(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma:
     S = unpack(y / weights, size)
     S /= np.trace(S)
     return Fold(float(np.sqrt(gamma)), (P + P.T) / 2, S, phi, L, epsilon, steps)
+
+
+def _branch_derivatives(h: DissipationInequality, P: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """dP/dγ and d²P/dγ² along the stabilising branch at its point (P, γ).
+
+    Differentiating ``F(P(γ), γ) = 0`` once gives ``J(P') = L'L`` and twice
+    ``J(P'') = L̇'L + L'L̇ − J̇(P')``, with ``L̇ = M⁻¹(B1'P' + B2'P'A1 − (I − B2'P'B2)L)`` and ``J̇`` the closed-loop
+    operator with the drift ``B1L̇`` and diffusion ``B2L̇``: two solves with one operator.
+    """
+    M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
+    solve = LyapunovOperator(A_closed, A1_closed).solve  # X with J(X) = −Q
+    first = solve(-L.T @ L)
+    L_dot = np.linalg.solve(M, h.B1.T @ first + h.B2.T @ first @ h.A1
+                            - (np.eye(M.shape[0]) - h.B2.T @ first @ h.B2) @ L)
+    A_dot, A1_dot = h.B1 @ L_dot, h.B2 @ L_dot
+    image = A_dot.T @ first + first @ A_dot + A1_dot.T @ first @ A1_closed + A1_closed.T @ first @ A1_dot
+    return first, solve(image - L_dot.T @ L - L.T @ L_dot)
+
+
+def _approach_fold(h: DissipationInequality, rho_start: float, margin: float):
+    """Starts (P, γ, φ) for Newton's method on the fold, reached by following the stabilising branch down from
+    a feasible level: one within :data:`FOLD_APPROACH_RTOL` of the fold, then (while the caller asks) each ten
+    times closer, :data:`FOLD_APPROACH_ROUNDS` in all; fewer when the budget runs out.
+
+    Along the branch ``t(γ) = tr P'(γ)`` behaves like ``(γ − γ*)^(−1/2)`` at the fold and like ``γ⁻²`` far from
+    it (P = P∞ + O(1/γ)); the model ``t ∝ (γ − γ*)^(−1/2) γ^(−3/2)`` fitted to t and t' = tr P'' puts the fold
+    at ``γ* = γ + 1/(2(t'/t + 3/(2γ)))``. Each step goes there (at most to γ/4) and solves the Riccati equation
+    from the second-order Taylor predictor, halving the step when it is infeasible. Near the fold P' is the
+    direction in which the branch turns, the null vector φ. A start too far from the fold can take Newton's
+    method to another fold, which its test refuses; the next start is closer.
+    """
+    high, solution = _first_feasible(h, rho_start, margin)
+    P, gamma = solution.P, high ** 2
+    solves, rtol, rounds = 0, FOLD_APPROACH_RTOL, 0
+    with np.errstate(all="ignore"):
+        try:
+            while solves < FOLD_APPROACH_STEPS:
+                first, second = _branch_derivatives(h, P, gamma)
+                slope = np.trace(second) / np.trace(first) + 1.5 / gamma
+                target = max(gamma + 0.5 / slope if slope < 0 else gamma / 2, gamma / 4)
+                if not np.isfinite(target):
+                    return
+                while gamma - target <= rtol * gamma:  # close enough: a start, then (if refused) ten times closer
+                    yield P, target, first
+                    rounds += 1
+                    if rounds == FOLD_APPROACH_ROUNDS:
+                        return
+                    rtol /= 10
+                while solves < FOLD_APPROACH_STEPS:
+                    solves += 1
+                    step = target - gamma
+                    try:
+                        solution = solve_riccati(h, np.sqrt(target), P0=P + step * first + step ** 2 / 2 * second,
+                                                 margin=margin, max_iterations=BISECTION_STEPS)
+                        break
+                    except RiccatiFailure:
+                        target = (target + gamma) / 2
+                else:
+                    return
+                P, gamma = solution.P, target
+        except (LyapunovFailure, np.linalg.LinAlgError):
+            return
+
+
+def _fold_newton_operator(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma: float,
+                          phi: np.ndarray) -> Fold | None:
+    """:func:`_fold_newton` without the Jacobian: each step by GMRES on the extended system.
+
+    The unknowns (ΔP, Δφ, Δγ) of a step solve ``J ΔP − W1 Δγ = −F``, ``K ΔP + J Δφ − W2 Δγ = −Jφ`` and
+    ``⟨φ0, Δφ⟩ = ⟨φ0, φ0 − φ⟩`` (``W1 = L'L``, ``W2 = Lφ'L + L'Lφ``, ``K = D_P(Jφ)``), with both block rows divided
+    by the drift part ``L(X) = T'X + XT`` of J on one Schur form. Near the fold J is singular and a solve with
+    it alone could not be accurate (its solution dwarfs its right-hand side), but the extended system stays
+    regular, so GMRES converges in a few iterations; the steps shrink quadratically and stop at a step of
+    :data:`FOLD_OPERATOR_RTOL`. GMRES works in packed coordinates: on all m × m matrices J would also be nearly
+    singular on an antisymmetric direction (the partner of φ when a complex pair of Ac nears the imaginary axis),
+    which the border does not remove. And the drift that preconditions is shifted left when an iterate brings Ac
+    within :data:`FOLD_PRECONDITIONER_GAP` of instability, where its own Lyapunov operator would be singular.
+    """
+    size = h.size
+    count = size * (size + 1) // 2
+    normal = phi / np.sum(phi * phi)  # ⟨normal, φ⟩ = 1 at the start
+    identity = np.eye(size)
+    with np.errstate(all="ignore"):
+        try:
+            for step in range(1, FOLD_STEPS + 1):
+                M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
+                S = h.S(P)
+                F = h.A.T @ P + P @ h.A + h.A1.T @ P @ h.A1 + h.Q + epsilon * identity + S @ L
+                L_phi = np.linalg.solve(M, (phi @ h.B1 + A1_closed.T @ phi @ h.B2).T)
+                # precondition with the drift of Ac − σI, σ ≥ 0 the least that keeps every real part a gap left of
+                # 0: an iterate may put two eigenvalues of Ac on a sum of 0, where L of Ac itself is singular
+                op = LyapunovOperator(A_closed, A1_closed, hurwitz=False)
+                sigma = max(0.0, np.diag(op.T).max() + FOLD_PRECONDITIONER_GAP * np.abs(A_closed).max())
+                op.shift(sigma)
+                U = op.U
+                E, G, Ns = U.T @ h.B1 @ L_phi @ U, U.T @ h.B2 @ L_phi @ U, op.Ns
+                first = op.inverse_lyapunov(U.T @ (L.T @ L) @ U)
+                second = op.inverse_lyapunov(U.T @ (L_phi.T @ L + L.T @ L_phi) @ U)
+                normal_s, phi_s = U.T @ normal @ U, U.T @ phi @ U
+                # the border in unit scale: Δγ = scale·c, and the last row divided by |normal| (in floating point
+                # GMRES drifts from the true residual when a column or row dwarfs the rest)
+                scale = 1 / max(np.linalg.norm(first), np.finfo(float).tiny)
+                first, second, row = scale * first, scale * second, normal_s / np.linalg.norm(normal_s)
+
+                def rest(X, Ns=Ns, sigma=sigma):  # J − L of the preconditioning drift
+                    return Ns.T @ X @ Ns + 2 * sigma * X
+
+                # packed coordinates: on all m × m matrices J would also be nearly singular on an antisymmetric
+                # direction (the partner of φ when a complex pair of Ac nears the axis), which no border removes
+                def extended(v, E=E, G=G, Ns=Ns, op=op, first=first, second=second, row=row, rest=rest):
+                    X, Y, change = unpack(v[:count], size), unpack(v[count:2 * count], size), v[-1]
+                    coupled = E.T @ X + X @ E + G.T @ X @ Ns + Ns.T @ X @ G  # K(X)
+                    return np.concatenate([pack(X + op.inverse_lyapunov(rest(X)) - change * first),
+                                           pack(Y + op.inverse_lyapunov(rest(Y) + coupled) - change * second),
+                                           [np.sum(row * Y)]])
+
+                rhs = np.concatenate([-pack(op.inverse_lyapunov(U.T @ F @ U)),
+                                      -pack(phi_s + op.inverse_lyapunov(rest(phi_s))),
+                                      [(1 - np.sum(normal_s * phi_s)) / np.linalg.norm(normal_s)]])
+                operator = scipy.sparse.linalg.LinearOperator((2 * count + 1, 2 * count + 1), matvec=extended,
+                                                              dtype=float)
+                solution, info = scipy.sparse.linalg.gmres(operator, rhs, rtol=FOLD_GMRES_RTOL, atol=0.0,
+                                                           restart=min(2 * count + 1, NUMERICS.gmres_restart),
+                                                           maxiter=FOLD_GMRES_CYCLES)
+                if info != 0 or not np.all(np.isfinite(solution)):
+                    return None
+                P_change = U @ unpack(solution[:count], size) @ U.T
+                P_change = (P_change + P_change.T) / 2
+                phi_change = U @ unpack(solution[count:2 * count], size) @ U.T
+                change = scale * solution[-1]
+                P, gamma, phi = P + P_change, gamma + change, phi + (phi_change + phi_change.T) / 2
+                if (abs(change) <= FOLD_OPERATOR_RTOL * abs(gamma)
+                        and np.abs(P_change).max() <= FOLD_OPERATOR_RTOL * max(1.0, np.abs(P).max())):
+                    break
+            else:
+                return None
+        except (np.linalg.LinAlgError, LyapunovFailure, ValueError):
+            return None
+    return _accept_fold_operator(h, epsilon, P, gamma, phi, step)
+
+
+def _accept_fold_operator(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma: float, phi: np.ndarray,
+                          steps: int) -> Fold | None:
+    """:func:`_accept_fold` on the operator, with solves that need not be accurate: the fold ends the stabilising
+    branch when J − δ (the closed-loop operator of Ac − δ/2, δ scaled as J: 2 max|Ac| + max|A1c|²) is stable,
+    which some X > 0 with (J − δ)(X) < 0 proves (J is resolvent-positive); X approximates the solution of
+    (J − δ)(X) = −I, and both definiteness conditions are checked on what it gives. S by inverse iteration on
+    the adjoint of J − δ, whose inexact solves leave its direction accurate (the errors grow along it)."""
+    if not (np.isfinite(gamma) and gamma > 0 and np.all(np.isfinite(P))):
+        return None
+    size = h.size
+    M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
+    shift = FOLD_SHIFT * (2 * np.abs(A_closed).max() + np.abs(A1_closed).max() ** 2)
+    shifted = A_closed - shift / 2 * np.eye(size)
+    budget = {"tol": FOLD_TEST_RTOL, "max_iterations": FOLD_GMRES_CYCLES}
+    try:
+        np.linalg.cholesky(M)
+        X = LyapunovOperator(shifted, A1_closed).approximate(np.eye(size), **budget)
+        np.linalg.cholesky(X)
+        image = shifted.T @ X + X @ shifted + A1_closed.T @ X @ A1_closed
+        np.linalg.cholesky(-(image + image.T) / 2)
+        adjoint = LyapunovOperator(shifted.T, A1_closed.T)  # X with (J − δ)*(X) = −Q
+        S = np.eye(size)
+        for _ in range(3):
+            S = adjoint.approximate(-S, **budget)
+            S /= np.abs(S).max()
+    except (np.linalg.LinAlgError, LyapunovFailure):
+        return None
+    return Fold(float(np.sqrt(gamma)), (P + P.T) / 2, S / np.trace(S), phi, L, epsilon, steps)

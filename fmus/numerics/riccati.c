@@ -159,7 +159,7 @@ static int gmres(int count, void (*apply)(void *, const double *, double *), voi
     if (!V || !H || !g || !cs || !sn || !y) goto done;
     goal = tol * la_norm_fro(count, b);
     status = LA_NOT_CONVERGED;
-    for (cycle = 0; cycle < cycles; cycle++) {
+    for (cycle = 0; cycle <= cycles; cycle++) { /* the last pass only measures the residual */
         double beta;
         int steps = 0;
         apply(context, x, V);
@@ -170,6 +170,7 @@ static int gmres(int count, void (*apply)(void *, const double *, double *), voi
             status = LA_OK;
             break;
         }
+        if (cycle == cycles) break;
         for (i = 0; i < count; i++) V[i] /= beta;
         memset(g, 0, sizeof(double) * (size_t)(restart + 1));
         g[0] = beta;
@@ -632,20 +633,21 @@ static double lower_bound(const Inequality *h, const double *P) {
     return sqrt(largest);
 }
 
+/* The first of rho, 2 rho, 4 rho, ... (into rho) with a stabilising solution P; 0 when none up to 2^60 rho. */
+static int first_feasible(const Inequality *h, double margin, double *rho, double *P, RiccatiResult *result) {
+    int tries;
+    for (tries = 0; tries < 60; tries++, *rho *= 2)
+        if (ric_solve(h, *rho, NULL, margin, NEWTON_RTOL, NEWTON_STEPS, P, result) == RIC_OK) return 1;
+    return 0;
+}
+
 int ric_min_rho(const Inequality *h, double rho_start, double rtol, double margin, double low_guess, double *rho_min,
                 double *P, RiccatiResult *result) {
-    int m = h->m, tries, found = 0;
+    int m = h->m;
     double high = rho_start, low, *trial = matrix((size_t)m, (size_t)m);
     RiccatiResult attempt;
     if (!trial) return RIC_NO_MEMORY;
-    for (tries = 0; tries < 60; tries++) {
-        if (ric_solve(h, high, NULL, margin, 1e-11, 60, P, result) == RIC_OK) {
-            found = 1;
-            break;
-        }
-        high *= 2;
-    }
-    if (!found) {
+    if (!first_feasible(h, margin, &high, P, result)) {
         free(trial);
         return RIC_FAILED;
     }
@@ -683,10 +685,8 @@ int ric_boundary_covariance(const Inequality *h, const double *P, double rho, do
     if (!Ac || !A1c || !At || !A1t || !next) goto done;
     status = RIC_FAILED;
     if (ric_closed_loop(h, P, rho, Ac, A1c) != LA_OK) goto done;
-    for (i = 0; i < m; i++) {
-        int j;
-        for (j = 0; j < m; j++) AT(At, m, i, j) = AT(Ac, m, j, i), AT(A1t, m, i, j) = AT(A1c, m, j, i);
-    }
+    la_transpose(m, m, Ac, At);
+    la_transpose(m, m, A1c, A1t);
     la_identity(m, S);
     for (i = 0; i < m * m; i++) S[i] /= m;
     for (iteration = 0; iteration < 8; iteration++) { /* inverse iteration on the adjoint operator */
@@ -730,6 +730,33 @@ done:
     free(S);
     free(work);
     return status;
+}
+
+/* F = A'P + PA + A1'PA1 + Q + eps I + S L at the closed loop's L (Sc m x nv, work m x m: scratch) */
+static void fold_residual(const Inequality *h, const double *P, double epsilon, const double *L, double *Sc,
+                          double *work, double *F) {
+    int m = h->m, i;
+    la_mul_tn(m, m, m, h->A, P, F);
+    la_mul(m, m, m, P, h->A, work);
+    for (i = 0; i < m * m; i++) F[i] += work[i];
+    la_congruence(m, m, h->A1, P, work);
+    for (i = 0; i < m * m; i++) F[i] += work[i] + h->Q[i];
+    for (i = 0; i < m; i++) AT(F, m, i, i) += epsilon;
+    coupling(h, P, Sc);
+    la_mul(m, h->nv, m, Sc, L, work);
+    for (i = 0; i < m * m; i++) F[i] += work[i];
+    la_symmetrize(m, F);
+}
+
+/* L_phi = M^-1 (B1'phi + B2'phi A1c), the change of the worst-case gain along phi (B2_phi, product: nv x m) */
+static int phi_gain(const Inequality *h, const double *phi, const double *M, const double *A1c, double *B2_phi,
+                    double *product, double *L_phi) {
+    int m = h->m, nv = h->nv, i;
+    la_mul_tn(nv, m, m, h->B1, phi, L_phi);
+    la_mul_tn(nv, m, m, h->B2, phi, B2_phi);
+    la_mul(nv, m, m, B2_phi, A1c, product);
+    for (i = 0; i < nv * m; i++) L_phi[i] += product[i];
+    return la_solve(nv, M, L_phi, m);
 }
 
 /* Scratch for the fold: the closed loop at (P, gamma) and the packed operators. */
@@ -788,7 +815,7 @@ static int accept_fold(const Inequality *h, const double *P, double gamma, FoldW
     la_copy(nv * nv, w->M, w->M_factor);
     if (la_cholesky(nv, w->M_factor) != LA_OK) return 0;
     packed_operator(m, w->Ac, w->A1c, w->A1c, 0.5, w->J);
-    shift = 1e-8 * la_norm_max(p * p, w->J);
+    shift = FOLD_SHIFT * la_norm_max(p * p, w->J);
     for (i = 0; i < p; i++) AT(w->J, p, i, i) -= shift;
     if (la_lu_factor(p, w->J, w->piv) != LA_OK) return 0;
     la_identity(m, w->X);
@@ -836,24 +863,9 @@ static int fold_newton(const Inequality *h, double epsilon, double *P, double *g
     for (step = 1; step <= FOLD_STEPS && !converged; step++) {
         double largest_change = 0.0, largest_P = 1.0;
         if (closed_loop_at(h, P, *gamma, w->M, w->L, w->Ac, w->A1c) != LA_OK) goto done;
-        /* F = A'P + PA + A1'PA1 + Q + eps I + S L */
-        la_mul_tn(m, m, m, h->A, P, F);
-        la_mul(m, m, m, P, h->A, w->work);
-        for (i = 0; i < m * m; i++) F[i] += w->work[i];
-        la_congruence(m, m, h->A1, P, w->work);
-        for (i = 0; i < m * m; i++) F[i] += w->work[i] + h->Q[i];
-        for (i = 0; i < m; i++) AT(F, m, i, i) += epsilon;
-        coupling(h, P, Sc);
-        la_mul(m, nv, m, Sc, w->L, w->work);
-        for (i = 0; i < m * m; i++) F[i] += w->work[i];
-        la_symmetrize(m, F);
+        fold_residual(h, P, epsilon, w->L, Sc, w->work, F);
         packed_operator(m, w->Ac, w->A1c, w->A1c, 0.5, w->J);
-        /* L_phi = M^-1 (B1'phi + B2'phi A1c) */
-        la_mul_tn(nv, m, m, h->B1, phi, w->L_phi);
-        la_mul_tn(nv, m, m, h->B2, phi, w->B2_phi);
-        la_mul(nv, m, m, w->B2_phi, w->A1c, w->product);
-        for (i = 0; i < nv * m; i++) w->L_phi[i] += w->product[i];
-        if (la_solve(nv, w->M, w->L_phi, m) != LA_OK) goto done;
+        if (phi_gain(h, phi, w->M, w->A1c, w->B2_phi, w->product, w->L_phi) != LA_OK) goto done;
         la_mul(m, nv, m, h->B1, w->L_phi, w->E);     /* E = B1 L_phi */
         la_mul(m, nv, m, h->B2, w->L_phi, w->F);     /* F = B2 L_phi */
         memset(w->jacobian, 0, sizeof(double) * (size_t)n * n);
@@ -906,34 +918,422 @@ done:
     return result;
 }
 
+/* -- the fold above FOLD_LIMIT: Newton's steps on the closed-loop operator --------------------------- */
+
+/* Scratch of the operator route (m x m unless said). */
+typedef struct {
+    int m, nv;
+    double *M, *L, *Ac, *A1c, *L_phi, *B2_phi, *product; /* nv x nv, nv x m, m x m, m x m, nv x m, nv x m, nv x m */
+    double *F, *X, *Y, *R, *work, *scratch, *first, *second, *normal, *Sc;  /* ..., Sc m x nv */
+    double *b1, *b2, *l, *l0, *wide, *tall;          /* U'B1, U'B2 (m x nv), L_phi U, L U, nv x m, m x nv */
+    double *in_x, *in_y, *image;                     /* the extended system's vectors unpacked */
+    double sigma;                                    /* the shift of the preconditioning drift */
+    const Lyapunov *op;                              /* its Schur form: the step's closed loop, less sigma */
+} OperatorWork;
+
+static void free_operator_work(OperatorWork *w) {
+    free(w->M), free(w->L), free(w->Ac), free(w->A1c), free(w->L_phi), free(w->B2_phi), free(w->product);
+    free(w->F), free(w->X), free(w->Y), free(w->R), free(w->work), free(w->scratch), free(w->first);
+    free(w->second), free(w->normal), free(w->Sc), free(w->b1), free(w->b2), free(w->l), free(w->l0);
+    free(w->wide), free(w->tall), free(w->in_x), free(w->in_y), free(w->image);
+}
+
+static int operator_work(const Inequality *h, OperatorWork *w) {
+    size_t m = (size_t)h->m, nv = (size_t)h->nv;
+    w->m = h->m, w->nv = h->nv;
+    w->M = matrix(nv, nv), w->L = matrix(nv, m), w->Ac = matrix(m, m), w->A1c = matrix(m, m);
+    w->L_phi = matrix(nv, m), w->B2_phi = matrix(nv, m), w->product = matrix(nv, m);
+    w->F = matrix(m, m), w->X = matrix(m, m), w->Y = matrix(m, m), w->R = matrix(m, m), w->work = matrix(m, m);
+    w->scratch = matrix(m, m), w->first = matrix(m, m), w->second = matrix(m, m), w->normal = matrix(m, m);
+    w->Sc = matrix(m, nv), w->b1 = matrix(m, nv), w->b2 = matrix(m, nv), w->l = matrix(nv, m), w->l0 = matrix(nv, m);
+    w->wide = matrix(nv, m), w->tall = matrix(m, nv), w->in_x = matrix(m, m), w->in_y = matrix(m, m);
+    w->image = matrix(m, m);
+    return w->M && w->L && w->Ac && w->A1c && w->L_phi && w->B2_phi && w->product && w->F && w->X && w->Y &&
+           w->R && w->work && w->scratch && w->first && w->second && w->normal && w->Sc && w->b1 && w->b2 && w->l &&
+           w->l0 && w->wide && w->tall && w->in_x && w->in_y && w->image;
+}
+
+/* X -> the symmetric X with J(X) = -Q on a factored operator */
+static int operator_solve(const Lyapunov *op, const double *Q, double *X) {
+    int status = schur_solve(op, Q, X);
+    if (status == LA_OK) la_symmetrize(op->m, X);
+    return status;
+}
+
+/* dP/dgamma and d^2P/dgamma^2 along the stabilising branch at (P, gamma) (riccati._branch_derivatives):
+   J(P') = L'L and J(P'') = Ldot'L + L'Ldot - Jdot(P'), Ldot = M^-1(B1'P' + B2'P'A1 - (I - B2'P'B2) L), Jdot the
+   closed-loop operator with drift B1 Ldot and diffusion B2 Ldot. */
+static int branch_derivatives(const Inequality *h, const double *P, double gamma, OperatorWork *w, double *first,
+                              double *second) {
+    int m = h->m, nv = h->nv, i, j, status;
+    Lyapunov op;
+    memset(&op, 0, sizeof op);
+    if ((status = closed_loop_at(h, P, gamma, w->M, w->L, w->Ac, w->A1c)) != LA_OK) return status;
+    if ((status = lyapunov_factor(m, w->Ac, w->A1c, 1, &op)) != LA_OK) goto done;
+    la_mul_tn(m, nv, m, w->L, w->L, w->R);
+    for (i = 0; i < m * m; i++) w->R[i] = -w->R[i];
+    if ((status = operator_solve(&op, w->R, first)) != LA_OK) goto done;
+    la_mul_tn(nv, m, m, h->B1, first, w->L_phi); /* L_phi holds Ldot */
+    la_mul_tn(nv, m, m, h->B2, first, w->B2_phi);
+    la_mul(nv, m, m, w->B2_phi, h->A1, w->product);
+    for (i = 0; i < nv * m; i++) w->L_phi[i] += w->product[i];
+    la_mul(nv, m, nv, w->B2_phi, h->B2, w->wide); /* I - B2'P'B2 (nv x nv, in wide) */
+    for (i = 0; i < nv * nv; i++) w->wide[i] = -w->wide[i];
+    for (i = 0; i < nv; i++) AT(w->wide, nv, i, i) += 1.0;
+    la_mul(nv, nv, m, w->wide, w->L, w->product);
+    for (i = 0; i < nv * m; i++) w->L_phi[i] -= w->product[i];
+    if ((status = la_solve(nv, w->M, w->L_phi, m)) != LA_OK) goto done;
+    /* R = Jdot(P') - Ldot'L - L'Ldot: Jdot(P') = Adot'P' + P'Adot + A1dot'P'A1c + A1c'P'A1dot, each of rank nv */
+    la_mul(m, m, nv, first, h->B1, w->tall);
+    la_mul(m, nv, m, w->tall, w->L_phi, w->work);             /* P'Adot */
+    la_mul(m, m, nv, first, h->B2, w->tall);
+    la_mul_tn(nv, m, m, w->tall, w->A1c, w->wide);            /* B2'P'A1c */
+    la_mul_tn(m, nv, m, w->L_phi, w->wide, w->R);             /* A1dot'P'A1c */
+    la_mul_tn(m, nv, m, w->L_phi, w->L, w->scratch);          /* Ldot'L */
+    for (i = 0; i < m; i++)
+        for (j = 0; j <= i; j++) {
+            double value = AT(w->work, m, i, j) + AT(w->work, m, j, i) + AT(w->R, m, i, j) + AT(w->R, m, j, i) -
+                           AT(w->scratch, m, i, j) - AT(w->scratch, m, j, i);
+            AT(w->R, m, i, j) = AT(w->R, m, j, i) = value;
+        }
+    status = operator_solve(&op, w->R, second);
+done:
+    free_lyapunov(&op);
+    return status;
+}
+
+/* A point of the stabilising branch, its derivatives and the fold they predict (riccati._approach_fold). */
+typedef struct {
+    double *P, *first, *second, gamma, target;
+    int current, solves; /* the derivatives are those at P; Riccati solves spent */
+} Branch;
+
+/* Moves the branch point down until the predicted fold is within rtol of it; RIC_FAILED when the budget runs out or a
+   solve fails. The start for Newton's method is then (P, target, first). */
+static int approach_round(const Inequality *h, double margin, OperatorWork *w, double rtol, Branch *b) {
+    int m = h->m, i, found;
+    RiccatiResult solution;
+    for (;;) {
+        if (!b->current) {
+            double trace = 0.0, trace2 = 0.0, slope;
+            if (branch_derivatives(h, b->P, b->gamma, w, b->first, b->second) != LA_OK) return RIC_FAILED;
+            for (i = 0; i < m; i++) trace += AT(b->first, m, i, i), trace2 += AT(b->second, m, i, i);
+            slope = trace2 / trace + 1.5 / b->gamma;
+            b->target = fmax(slope < 0.0 ? b->gamma + 0.5 / slope : b->gamma / 2, b->gamma / 4);
+            b->current = 1;
+            if (!isfinite(b->target)) return RIC_FAILED;
+        }
+        if (b->gamma - b->target <= rtol * b->gamma) return RIC_OK;
+        for (found = 0; !found;) {
+            double step = b->target - b->gamma;
+            if (b->solves >= FOLD_APPROACH_STEPS) return RIC_FAILED;
+            b->solves++;
+            for (i = 0; i < m * m; i++) w->X[i] = b->P[i] + step * b->first[i] + step * step / 2 * b->second[i];
+            found = ric_solve(h, sqrt(b->target), w->X, margin, NEWTON_RTOL, BISECTION_STEPS, w->Y, &solution) == RIC_OK;
+            if (!found) b->target = (b->target + b->gamma) / 2;
+        }
+        la_copy(m * m, w->Y, b->P);
+        b->gamma = b->target;
+        b->current = 0;
+    }
+}
+
+typedef struct {
+    const Lyapunov *op;
+    double *unpacked, *solved, *image;
+} Packed;
+
+/* v -> v + Ns'L^-1(V)Ns on packed symmetric V: preconditioned from the right, so the residual is the equation's */
+static void right_preconditioned(void *context, const double *v, double *out) {
+    const Packed *c = (const Packed *)context;
+    int m = c->op->m, p = m * (m + 1) / 2, i;
+    unpack(m, v, c->unpacked);
+    la_lyapunov_schur(m, c->op->T, c->unpacked, c->solved);
+    diffusion(c->op, c->solved, c->image);
+    pack(m, c->image, out);
+    for (i = 0; i < p; i++) out[i] += v[i];
+}
+
+/* X with |A'X + XA + N'XN + Q| <= FOLD_TEST_RTOL |Q| (packed), or GMRES's last iterate when its budget runs out first
+   (LyapunovOperator.approximate): near a singular operator the attainable accuracy is far above the rounding, and the
+   caller checks the sign of what it gets. GMRES on symmetric matrices only (where the operator may also be nearly
+   singular on an antisymmetric direction), on Y -> Y + Ns'L^-1(Y)Ns from Y = -Qs; X = L^-1(Y). */
+static int approximate(const Lyapunov *op, const double *Q, double *X, double *scratch) {
+    int m = op->m, p = m * (m + 1) / 2, i, status = LA_NO_MEMORY;
+    size_t count = (size_t)m * m;
+    double *b = matrix((size_t)p, 1), *y = matrix((size_t)p, 1), *solved = matrix(count, 1), *image = matrix(count, 1);
+    Packed context;
+    if (!b || !y || !solved || !image) goto done;
+    change_basis(op, Q, scratch, 1);
+    pack(m, scratch, b);
+    for (i = 0; i < p; i++) y[i] = b[i] = -b[i];
+    context.op = op, context.unpacked = scratch, context.solved = solved, context.image = image;
+    gmres(p, right_preconditioned, &context, b, y, FOLD_TEST_RTOL, p < GMRES_RESTART ? p : GMRES_RESTART,
+          FOLD_GMRES_CYCLES);
+    unpack(m, y, scratch);
+    la_lyapunov_schur(m, op->T, scratch, solved);
+    change_basis(op, solved, X, 0);
+    la_symmetrize(m, X);
+    status = la_all_finite(m * m, X) ? LA_OK : LA_NOT_CONVERGED;
+done:
+    free(b), free(y), free(solved), free(image);
+    return status;
+}
+
+/* The fold at (P, gamma) if it ends the stabilising branch (riccati._accept_fold_operator): M(P) > 0, and J - delta,
+   the closed-loop operator of Ac - delta/2, is stable, which an X > 0 with (J - delta)(X) < 0 proves (J is
+   resolvent-positive): X approximates the solution of (J - delta)(X) = -I, and both conditions are checked on what it
+   gives. S (trace 1) by inverse iteration on the adjoint, whose inexact solves leave its direction accurate. */
+static int accept_fold_operator(const Inequality *h, const double *P, double gamma, OperatorWork *w, double *S) {
+    int m = h->m, nv = h->nv, i, j, sweep, accepted = 0;
+    double shift, trace = 0.0;
+    Lyapunov op;
+    memset(&op, 0, sizeof op);
+    if (!(isfinite(gamma) && gamma > 0.0) || !la_all_finite(m * m, P)) return 0;
+    if (closed_loop_at(h, P, gamma, w->M, w->L, w->Ac, w->A1c) != LA_OK) return 0;
+    la_copy(nv * nv, w->M, w->wide);
+    if (la_cholesky(nv, w->wide) != LA_OK) return 0;
+    shift = FOLD_SHIFT * (2 * la_norm_max(m * m, w->Ac) + pow(la_norm_max(m * m, w->A1c), 2));
+    for (i = 0; i < m; i++) AT(w->Ac, m, i, i) -= shift / 2;
+    la_identity(m, w->R);
+    if (lyapunov_factor(m, w->Ac, w->A1c, 1, &op) != LA_OK || approximate(&op, w->R, w->X, w->scratch) != LA_OK)
+        goto done;
+    la_mul_tn(m, m, m, w->Ac, w->X, w->Y); /* (J - delta)(X) = (Ac - delta/2)'X + X(Ac - delta/2) + A1c'XA1c */
+    la_congruence(m, m, w->A1c, w->X, w->work);
+    for (i = 0; i < m; i++)
+        for (j = 0; j <= i; j++) {
+            double value = -(AT(w->Y, m, i, j) + AT(w->Y, m, j, i) + (AT(w->work, m, i, j) + AT(w->work, m, j, i)) / 2);
+            AT(w->R, m, i, j) = AT(w->R, m, j, i) = value;
+        }
+    if (la_cholesky(m, w->X) != LA_OK || la_cholesky(m, w->R) != LA_OK) goto done;
+    free_lyapunov(&op);
+    la_transpose(m, m, w->Ac, w->X); /* the adjoint: (Ac - delta/2)' and A1c' */
+    la_transpose(m, m, w->A1c, w->Y);
+    if (lyapunov_factor(m, w->X, w->Y, 1, &op) != LA_OK) goto done;
+    la_identity(m, S);
+    for (sweep = 0; sweep < 3; sweep++) {
+        double largest;
+        for (i = 0; i < m * m; i++) w->R[i] = -S[i];
+        if (approximate(&op, w->R, S, w->scratch) != LA_OK) goto done;
+        largest = la_norm_max(m * m, S);
+        if (!(largest > 0.0) || !isfinite(largest)) goto done;
+        for (i = 0; i < m * m; i++) S[i] /= largest;
+    }
+    for (i = 0; i < m; i++) trace += AT(S, m, i, i);
+    if (!(trace != 0.0) || !isfinite(trace)) goto done;
+    for (i = 0; i < m * m; i++) S[i] /= trace;
+    accepted = 1;
+done:
+    free_lyapunov(&op);
+    return accepted;
+}
+
+/* K_s(X) = E'X + XE + G'XNs + Ns'XG in Schur coordinates, E = b1 l and G = b2 l of rank nv (l = L_phi U) */
+static void phi_coupling(const OperatorWork *w, const double *X, double *K) {
+    int m = w->m, nv = w->nv, i, j;
+    const double *Ns = w->op->Ns;
+    la_mul(m, m, nv, X, w->b1, w->tall);
+    la_mul(m, nv, m, w->tall, w->l, w->work);          /* XE */
+    la_mul_tn(nv, m, m, w->b1, X, w->wide);
+    la_mul_tn(m, nv, m, w->l, w->wide, K);            /* E'X */
+    for (i = 0; i < m * m; i++) K[i] += w->work[i];
+    la_mul_tn(nv, m, m, w->b2, X, w->wide);
+    la_mul(nv, m, m, w->wide, Ns, w->product);        /* b2'XNs */
+    la_mul_tn(m, nv, m, w->l, w->product, w->work);   /* G'XNs */
+    for (i = 0; i < m; i++)
+        for (j = 0; j < m; j++) K[(size_t)i * m + j] += AT(w->work, m, i, j) + AT(w->work, m, j, i);
+}
+
+/* out = Ns'XNs + 2 sigma X: J less the Lyapunov operator of the preconditioning drift, in Schur coordinates */
+static void rest(const OperatorWork *w, const double *X, double *out) {
+    int i;
+    diffusion(w->op, X, out);
+    for (i = 0; i < w->m * w->m; i++) out[i] += 2 * w->sigma * X[i];
+}
+
+/* The extended system of a Newton step in Schur coordinates and packed coordinates (on all m x m matrices J would
+   also be nearly singular on an antisymmetric direction, which no border removes), both block rows divided by
+   L(X) = T'X + XT of the shifted drift, the border in unit scale:
+   (X, Y, c) -> (X + L^-1(rest X) - c first, Y + L^-1(rest Y + K(X)) - c second, <row, Y>) */
+static void extended(void *context, const double *v, double *out) {
+    OperatorWork *w = (OperatorWork *)context;
+    int m = w->m, p = m * (m + 1) / 2, i;
+    double change = v[2 * p], dot = 0.0;
+    unpack(m, v, w->in_x);
+    unpack(m, v + p, w->in_y);
+    rest(w, w->in_x, w->R);
+    la_lyapunov_schur(m, w->op->T, w->R, w->image);
+    for (i = 0; i < m * m; i++) w->image[i] += w->in_x[i] - change * w->first[i];
+    pack(m, w->image, out);
+    phi_coupling(w, w->in_x, w->R);
+    rest(w, w->in_y, w->scratch);
+    for (i = 0; i < m * m; i++) w->R[i] += w->scratch[i];
+    la_lyapunov_schur(m, w->op->T, w->R, w->image);
+    for (i = 0; i < m * m; i++) {
+        w->image[i] += w->in_y[i] - change * w->second[i];
+        dot += w->normal[i] * w->in_y[i];
+    }
+    pack(m, w->image, out + p);
+    out[2 * p] = dot;
+}
+
+/* fold_newton without the Jacobian (riccati._fold_newton_operator): each step solves its extended system by GMRES,
+   preconditioned by the drift part of J on one Schur form (shifted left when an iterate brings Ac within
+   FOLD_PRECONDITIONER_GAP of instability, where its Lyapunov operator would be singular); the number of steps when it
+   ends on the stabilising fold, else 0. L receives the worst-case gain there. */
+static int fold_newton_operator(const Inequality *h, double epsilon, double *P, double *gamma, double *phi,
+                                OperatorWork *w, double *S, double *L) {
+    int m = h->m, nv = h->nv, step, i, result = 0, converged = 0, p = m * (m + 1) / 2, n = 2 * p + 1;
+    size_t count = (size_t)m * m;
+    double *normal = matrix(count, 1), *v = matrix((size_t)n, 1), *rhs = matrix((size_t)n, 1), norm2 = 0.0;
+    Lyapunov op;
+    memset(&op, 0, sizeof op);
+    if (!normal || !v || !rhs) goto done;
+    for (i = 0; i < m * m; i++) norm2 += phi[i] * phi[i];
+    if (!(norm2 > 0.0)) goto done;
+    for (i = 0; i < m * m; i++) normal[i] = phi[i] / norm2;
+    w->op = &op;
+    for (step = 1; step <= FOLD_STEPS && !converged; step++) {
+        double change, largest_change = 0.0, largest_P = 1.0, dot = 0.0, scale, row, alpha = -INFINITY;
+        if (closed_loop_at(h, P, *gamma, w->M, w->L, w->Ac, w->A1c) != LA_OK) goto done;
+        fold_residual(h, P, epsilon, w->L, w->Sc, w->work, w->F);
+        if (phi_gain(h, phi, w->M, w->A1c, w->B2_phi, w->product, w->L_phi) != LA_OK) goto done;
+        free_lyapunov(&op);
+        if (lyapunov_factor(m, w->Ac, w->A1c, 0, &op) != LA_OK) goto done;
+        for (i = 0; i < m; i++) alpha = fmax(alpha, AT(op.T, m, i, i));
+        w->sigma = fmax(0.0, alpha + FOLD_PRECONDITIONER_GAP * la_norm_max(m * m, w->Ac));
+        for (i = 0; i < m; i++) AT(op.T, m, i, i) -= w->sigma; /* the Schur form of Ac - sigma I */
+        la_mul_tn(m, m, nv, op.U, h->B1, w->b1);
+        la_mul_tn(m, m, nv, op.U, h->B2, w->b2);
+        la_mul(nv, m, m, w->L_phi, op.U, w->l);
+        la_mul(nv, m, m, w->L, op.U, w->l0);
+        la_mul_tn(m, nv, m, w->l0, w->l0, w->R); /* U'L'LU */
+        la_lyapunov_schur(m, op.T, w->R, w->first);
+        la_mul_tn(m, nv, m, w->l, w->l0, w->work); /* U'(Lphi'L + L'Lphi)U */
+        for (i = 0; i < m; i++) {
+            int j;
+            for (j = 0; j < m; j++) AT(w->R, m, i, j) = AT(w->work, m, i, j) + AT(w->work, m, j, i);
+        }
+        la_lyapunov_schur(m, op.T, w->R, w->second);
+        change_basis(&op, normal, w->normal, 1);
+        /* the border in unit scale (GMRES drifts from the true residual when a column or row dwarfs the rest):
+           the unknown c = dgamma / scale, the last row divided by |normal| */
+        scale = 1.0 / fmax(la_norm_fro(m * m, w->first), DBL_MIN);
+        row = la_norm_fro(m * m, w->normal);
+        for (i = 0; i < m * m; i++) w->first[i] *= scale, w->second[i] *= scale;
+        change_basis(&op, phi, w->X, 1);
+        for (i = 0; i < m * m; i++) dot += w->normal[i] * w->X[i], w->normal[i] /= row;
+        /* rhs: -L^-1(U'FU), -(phi_s + L^-1(rest phi_s)), (1 - <normal, phi_s>) / |normal| */
+        change_basis(&op, w->F, w->R, 1);
+        la_lyapunov_schur(m, op.T, w->R, w->image);
+        pack(m, w->image, rhs);
+        rest(w, w->X, w->R);
+        la_lyapunov_schur(m, op.T, w->R, w->image);
+        for (i = 0; i < m * m; i++) w->image[i] += w->X[i];
+        pack(m, w->image, rhs + p);
+        for (i = 0; i < 2 * p; i++) rhs[i] = -rhs[i];
+        rhs[2 * p] = (1.0 - dot) / row;
+        memset(v, 0, sizeof(double) * (size_t)n);
+        if (gmres(n, extended, w, rhs, v, FOLD_GMRES_RTOL, n < GMRES_RESTART ? n : GMRES_RESTART, FOLD_GMRES_CYCLES) !=
+                LA_OK ||
+            !la_all_finite(n, v))
+            goto done;
+        unpack(m, v, w->R);
+        change_basis(&op, w->R, w->X, 0);
+        unpack(m, v + p, w->R);
+        change_basis(&op, w->R, w->Y, 0);
+        la_symmetrize(m, w->X);
+        la_symmetrize(m, w->Y);
+        change = scale * v[2 * p];
+        for (i = 0; i < m * m; i++) {
+            P[i] += w->X[i];
+            phi[i] += w->Y[i];
+            largest_change = fmax(largest_change, fabs(w->X[i]));
+            largest_P = fmax(largest_P, fabs(P[i]));
+        }
+        *gamma += change;
+        converged = fabs(change) <= FOLD_OPERATOR_RTOL * fabs(*gamma) && largest_change <= FOLD_OPERATOR_RTOL * largest_P;
+    }
+    if (converged && accept_fold_operator(h, P, *gamma, w, S)) {
+        result = step - 1;
+        la_copy(nv * m, w->L, L);
+    }
+done:
+    w->op = NULL;
+    free_lyapunov(&op);
+    free(normal);
+    free(v);
+    free(rhs);
+    return result;
+}
+
+/* Newton's method on the fold from (P, gamma, phi), dense up to FOLD_LIMIT and on the operator above; the steps when
+   it ends on the stabilising fold (S, L filled), 0 otherwise. */
+static int newton_on_fold(const Inequality *h, double epsilon, double *P, double *gamma, double *phi, FoldWork *dense,
+                          OperatorWork *large, double *S, double *L) {
+    int steps;
+    if (!dense) return fold_newton_operator(h, epsilon, P, gamma, phi, large, S, L);
+    steps = fold_newton(h, epsilon, P, gamma, phi, dense, S);
+    if (steps > 0) la_copy(h->nv * h->m, dense->L, L);
+    return steps;
+}
+
 int ric_find_fold(const Inequality *h, double rho_start, double margin, int warm, double *P, double *phi, double *S,
                   double *L, FoldResult *result) {
-    int m = h->m, steps = 0, status = RIC_NO_MEMORY;
+    int m = h->m, steps = 0, status = RIC_NO_MEMORY, dense = m <= FOLD_LIMIT, started;
     double epsilon = absolute_margin(h, margin), gamma, rho;
-    double *P_start = NULL, *phi_start = NULL;
+    double *P_start = matrix((size_t)m, (size_t)m), *phi_start = matrix((size_t)m, (size_t)m);
     RiccatiResult solution;
     FoldWork w;
+    OperatorWork large;
     memset(&w, 0, sizeof w);
-    if (h->nu != 0) return RIC_FAILED; /* bounded-real inequalities only */
-    if (m <= FOLD_LIMIT) {
-        P_start = matrix((size_t)m, (size_t)m), phi_start = matrix((size_t)m, (size_t)m);
-        if (!P_start || !phi_start || !fold_work(h, &w)) goto done;
-        if (warm && result->has_phi) {
-            la_copy(m * m, P, P_start);
-            la_copy(m * m, phi, phi_start);
-            gamma = result->rho * result->rho;
-            if ((steps = fold_newton(h, epsilon, P_start, &gamma, phi_start, &w, S)) > 0) goto found;
-            rho_start = result->rho * 1.01;
-        }
+    memset(&large, 0, sizeof large);
+    if (h->nu != 0) {
+        status = RIC_FAILED; /* bounded-real inequalities only */
+        goto done;
+    }
+    if (!P_start || !phi_start || !(dense ? fold_work(h, &w) : operator_work(h, &large))) goto done;
+    if (warm && result->has_phi) {
+        la_copy(m * m, P, P_start);
+        la_copy(m * m, phi, phi_start);
+        gamma = result->rho * result->rho;
+        if ((steps = newton_on_fold(h, epsilon, P_start, &gamma, phi_start, dense ? &w : NULL, &large, S, L)) > 0)
+            goto found;
+        rho_start = result->rho * 1.01;
+    }
+    if (dense) {
         if (ric_min_rho(h, rho_start, FOLD_START_RTOL, margin, -1.0, &rho, P_start, &solution) != RIC_OK) {
             status = RIC_FAILED;
             goto done;
         }
         gamma = rho * rho;
-        if (null_direction(h, P_start, gamma, &w, phi_start) == LA_OK &&
-            (steps = fold_newton(h, epsilon, P_start, &gamma, phi_start, &w, S)) > 0)
-            goto found;
+        started = null_direction(h, P_start, gamma, &w, phi_start) == LA_OK;
+    } else { /* follow the branch to a start, then (each time Newton's method is refused) ten times closer */
+        double rtol = FOLD_APPROACH_RTOL, high = rho_start;
+        int round, feasible = 0, allocated;
+        Branch b;
+        memset(&b, 0, sizeof b);
+        b.P = matrix((size_t)m, (size_t)m), b.first = matrix((size_t)m, (size_t)m), b.second = matrix((size_t)m, (size_t)m);
+        allocated = b.P && b.first && b.second;
+        feasible = allocated && first_feasible(h, margin, &high, b.P, &solution);
+        b.gamma = high * high;
+        for (round = 0; feasible && round < FOLD_APPROACH_ROUNDS && steps == 0; round++, rtol /= 10) {
+            if (approach_round(h, margin, &large, rtol, &b) != RIC_OK) break;
+            la_copy(m * m, b.P, P_start);
+            la_copy(m * m, b.first, phi_start);
+            gamma = b.target;
+            steps = fold_newton_operator(h, epsilon, P_start, &gamma, phi_start, &large, S, L);
+        }
+        free(b.P), free(b.first), free(b.second);
+        if (!feasible) {
+            status = allocated ? RIC_FAILED : RIC_NO_MEMORY;
+            goto done;
+        }
+        if (steps > 0) goto found;
+        started = 0;
     }
+    if (started && (steps = newton_on_fold(h, epsilon, P_start, &gamma, phi_start, dense ? &w : NULL, &large, S, L)) > 0)
+        goto found;
     if (ric_min_rho(h, rho_start, FOLD_BISECTION_RTOL, margin, -1.0, &rho, P, &solution) != RIC_OK ||
         ric_boundary_covariance(h, P, rho, S) != RIC_OK || ric_disturbance_gain(h, P, rho, L) != LA_OK) {
         status = RIC_FAILED;
@@ -948,7 +1348,6 @@ found:
     la_symmetrize(m, P_start);
     la_copy(m * m, P_start, P);
     la_copy(m * m, phi_start, phi);
-    la_copy(h->nv * m, w.L, L);
     result->rho = sqrt(gamma);
     result->newton_steps = steps;
     result->has_phi = 1;
@@ -957,5 +1356,6 @@ done:
     free(P_start);
     free(phi_start);
     free_fold_work(&w);
+    free_operator_work(&large);
     return status;
 }

@@ -15,12 +15,24 @@
 #define COVARIANCE_KRONECKER_LIMIT 32
 /* Newton steps allowed to a warm-started trial inside the rho bisection. */
 #define BISECTION_STEPS 12
-/* Largest size for which the fold is found by Newton's method (its Jacobian has m(m+1) + 1 rows); larger sizes
-   bisect to FOLD_BISECTION_RTOL, as does a Newton's method that does not end on the stabilising fold. */
-#define FOLD_LIMIT 24
-#define FOLD_STEPS 30
-#define FOLD_START_RTOL 1e-3
-#define FOLD_BISECTION_RTOL 1e-9
+/* Largest size for which Newton's steps on the fold are solved with their dense Jacobian (m(m+1) + 1 rows); larger
+   sizes solve them on the closed-loop operator. A Newton's method that does not end on the stabilising fold gives way
+   to a bisection to FOLD_BISECTION_RTOL. */
+#define FOLD_LIMIT 24             /* from core.settings */
+#define FOLD_STEPS 30             /* from core.settings */
+#define FOLD_START_RTOL 1e-3      /* from core.settings */
+#define FOLD_BISECTION_RTOL 1e-9  /* from core.settings */
+#define FOLD_SHIFT 1e-8           /* from core.settings */
+#define FOLD_APPROACH_RTOL 0.1    /* from core.settings */
+#define FOLD_APPROACH_STEPS 40    /* from core.settings */
+#define FOLD_OPERATOR_RTOL 1e-10  /* from core.settings */
+#define FOLD_APPROACH_ROUNDS 3    /* from core.settings */
+#define FOLD_GMRES_RTOL 1e-10     /* from core.settings */
+#define FOLD_GMRES_CYCLES 1       /* from core.settings */
+#define FOLD_PRECONDITIONER_GAP 1e-6 /* from core.settings */
+#define FOLD_TEST_RTOL 1e-6       /* from core.settings */
+#define NEWTON_RTOL 1e-11         /* from core.settings */
+#define NEWTON_STEPS 60           /* from core.settings */
 
 /* One inequality H(P) <= 0 for dz = (A z + B u + B1 v) dt + (A1 z + B2 v) dW with cost z'Qz + u'Ru - rho^2 |v|^2:
  *   H(P) = A'P + PA + A1'PA1 + Q - P B R^-1 B' P + S M^-1 S',  S = P B1 + A1' P B2,  M = rho^2 I - B2' P B2.
