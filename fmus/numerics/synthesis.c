@@ -314,6 +314,10 @@ typedef struct {
     double margin, rho_hint;
     double *P, *phi, *S, *L; /* the last fold: the next call's warm start */
     FoldResult fold;
+    /* every gain asked about, with its rho* and gradient (rows of 1 + 2 nu n): a gain asked again gets the same
+       answer, as error_feedback._FoldOracle's cache gives it, not one recomputed from another warm start */
+    double *cache;
+    int cached, capacity;
 } Oracle;
 
 static int oracle_init(Oracle *o, const Augmented *s, int effort, double margin, double rho_hint) {
@@ -324,7 +328,30 @@ static int oracle_init(Oracle *o, const Augmented *s, int effort, double margin,
 }
 
 static void oracle_free(Oracle *o) {
-    free(o->P), free(o->phi), free(o->S), free(o->L);
+    free(o->P), free(o->phi), free(o->S), free(o->L), free(o->cache);
+}
+
+/* the cached row of K3, or NULL */
+static const double *cached(const Oracle *o, const double *K3) {
+    size_t count = (size_t)o->s->nu * (size_t)o->s->n, row = 1 + 2 * count;
+    int i;
+    for (i = 0; i < o->cached; i++)
+        if (memcmp(o->cache + i * row, K3, sizeof(double) * count) == 0) return o->cache + i * row;
+    return NULL;
+}
+
+static void remember(Oracle *o, const double *K3, double rho, const double *gradient) {
+    size_t count = (size_t)o->s->nu * (size_t)o->s->n, row = 1 + 2 * count;
+    if (o->cached == o->capacity) {
+        int capacity = o->capacity ? 2 * o->capacity : 64;
+        double *grown = (double *)realloc(o->cache, sizeof(double) * row * (size_t)capacity);
+        if (!grown) return; /* not remembered: asked again, it is recomputed */
+        o->cache = grown, o->capacity = capacity;
+    }
+    la_copy((int)count, K3, o->cache + o->cached * row);
+    o->cache[o->cached * row + count] = rho;
+    la_copy((int)count, gradient, o->cache + o->cached * row + count + 1);
+    o->cached++;
 }
 
 /* rho*(K3), the smallest rho the gain attains (INFINITY when it is not mean-square stabilising), and its exact
@@ -333,9 +360,14 @@ static double oracle(Oracle *o, const double *K3, double *gradient) {
     const Augmented *s = o->s;
     int m = s->m, n = s->n, nu = s->nu, nv = s->nv, i, j;
     ErrorFeedback e;
-    double rho = INFINITY, trace = 0.0;
-    double *coupling = matrix(nu, m), *work = matrix(nu, m), *control = matrix(nu, m), *LS = matrix(nv, m);
-    double *w = matrix(m, 1), *V = matrix(m, m);
+    double rho = INFINITY, trace = 0.0, *coupling, *work, *control, *LS, *w, *V;
+    const double *known = cached(o, K3);
+    if (known) {
+        la_copy(nu * n, known + nu * n + 1, gradient);
+        return known[nu * n];
+    }
+    coupling = matrix(nu, m), work = matrix(nu, m), control = matrix(nu, m), LS = matrix(nv, m);
+    w = matrix(m, 1), V = matrix(m, m);
     o->calls++;
     for (i = 0; i < nu * n; i++) gradient[i] = 0.0;
     if (!coupling || !work || !control || !LS || !w || !V || !error_feedback(s, K3, o->effort, &e)) goto done;
@@ -371,6 +403,7 @@ static double oracle(Oracle *o, const double *K3, double *gradient) {
     for (i = 0; i < nu * n; i++) gradient[i] /= rho * trace;
     free_error_feedback(&e);
 done:
+    if (coupling && work && control && LS && w && V) remember(o, K3, rho, gradient);
     free(coupling);
     free(work);
     free(control);
