@@ -11,12 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import EXAMPLES, random_stable
+from large_plants import large_plant_scenario
 from native_numerics import DESIGN_OK, LA_DOMAIN, LA_OK, LA_SINGULAR, Numerics
 from fmu_hinf.core.errors import InputError
 from fmu_hinf.core.grid import communication_grid
 from fmu_hinf.core.streams import BROWNIAN, DISTURBANCE, path_generator
 from fmu_hinf.synthesis.lyapunov import mean_square_stable, solve_generalized_lyapunov
-from fmu_hinf.synthesis.pipeline import design_scenario
+from fmu_hinf.synthesis.pipeline import design_from_samples, design_scenario
 from fmu_hinf.core.systems import AugmentedSystem, Plant
 from fmu_hinf.synthesis.riccati import FOLD_LIMIT, find_fold
 
@@ -262,6 +263,23 @@ def test_the_native_design_equals_the_python_design(numerics, scenarios, name, e
     assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-6)
     assert result.cert2_max_eig <= 0 and result.cert3_max_eig <= 0
     assert result.cert2_max_eig == pytest.approx(design.stage2.certificate.max_eig_H, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_a_60_state_plant_designs_natively_with_certificates_as_the_python_design_does(numerics):
+    # the controller's design at tN (no smallest-ρ bisection) on a plant of realistic size: augmented 120, above
+    # every dense limit, Theorem 3's fold found on the closed-loop operator
+    scenario, _ = large_plant_scenario(60)
+    status, message, out, result = numerics.design(scenario)
+    assert status == DESIGN_OK, message
+    design = design_from_samples(scenario.plant, scenario.B3, scenario.Q, scenario.R, scenario.rho, scenario.times,
+                                 scenario.Xr, scenario.design, with_rho_min=False)
+    assert design.stage2.certificate.passed and design.stage3.certificate.passed
+    assert result.cert2_max_eig <= 0 and result.cert3_max_eig <= 0
+    assert result.cert2_min_eig_M > 0 and result.cert3_min_eig_M > 0
+    assert np.abs(out["Ar_hat"] - design.estimate.Ar_hat).max() <= 1e-9 * np.abs(design.estimate.Ar_hat).max()
+    assert np.abs(out["K2"] - design.K2).max() <= 1e-9 * np.abs(design.K2).max()
+    assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-6)
 
 
 def test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one(numerics, scenarios):
