@@ -62,7 +62,8 @@ class Numerics:
         for name in SOURCES + HEADERS:
             shutil.copyfile(native.numerics_folder() / name, folder / name)
         (folder / "ziggurat.h").write_text(native.ziggurat_header(), encoding="utf-8")
-        (folder / "options.h").write_text(native.options_header(), encoding="utf-8")
+        for name, text in native.generated_headers().items():
+            (folder / name).write_text(text, encoding="utf-8")
         shutil.copyfile(HARNESS, folder / HARNESS.name)
         library = folder / "libfmuhinf_numerics.so"
         flags = tuple(flag for flag in native.COMPILER_FLAGS if flag != "-fvisibility=hidden")
@@ -96,6 +97,19 @@ class Numerics:
         real, imaginary = np.zeros(A.shape[0]), np.zeros(A.shape[0])
         status = self.lib.la_eigenvalues(A.shape[0], _pointer(A), _pointer(real), _pointer(imaginary))
         return status, real + 1j * imaginary
+
+    def schur(self, A):
+        A = self._in(A)
+        n = A.shape[0]
+        T, U, real, imaginary = np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n)
+        status = self.lib.la_schur(n, _pointer(A), _pointer(T), _pointer(U), _pointer(real), _pointer(imaginary))
+        return status, T, U, real + 1j * imaginary
+
+    def lyapunov_schur(self, T, C):
+        T, C = self._in(T), self._in(C)
+        X = np.zeros_like(C)
+        self.lib.la_lyapunov_schur(T.shape[0], _pointer(T), _pointer(C), _pointer(X))
+        return X
 
     def svd(self, A):
         A = self._in(A)

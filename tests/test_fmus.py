@@ -215,12 +215,15 @@ def test_every_bound_of_the_interface_table_refuses_with_its_message_in_every_va
     bound = variable.bound
     limit = scenarios["example1"].tN if bound.limit == "t_obs" else bound.limit
     outside = limit - (0.5 if bound.strict else 1.0)
-    with Unit(every_variant["example1"][role], "bound") as unit:
+    typed = (lambda value: value) if variable.type == "Real" else int  # noqa: E731
+    with Unit(every_variant["example1"][role], "inside") as unit:
+        unit.enter_initialization(0.0)
+        unit.set(variable.name, typed(limit + 1))  # taken
+    with Unit(every_variant["example1"][role], "outside") as unit:
         unit.enter_initialization(0.0)
         with pytest.raises(CosimulationError):
-            unit.set(variable.name, outside if variable.type == "Real" else int(outside))
+            unit.set(variable.name, typed(outside))
         assert unit.messages[-1].text == bound.refusal(variable.name, outside, limit)
-        unit.set(variable.name, limit + 1 if variable.type == "Real" else int(limit + 1))  # inside: taken
 
 
 def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_variant, scenarios):
@@ -243,29 +246,50 @@ def test_a_failed_design_is_an_error_with_its_reason_even_without_logging(every_
         assert times[k] == scenario.tN
 
 
+@pytest.mark.parametrize("role, parameters, output", [("reference", {"Ar": 1e4, "replay": False}, "xr"),
+                                                       ("plant", {"A": 1e40}, "x")], ids=["reference", "plant"])
+def test_a_unit_whose_output_overflows_says_so_at_that_step_and_stops(every_variant, role, parameters, output):
+    # a diverging reference returned xr = nan, the plant x = inf, both with OK (the Python FMUs with numpy's
+    # overflow warning): now the step that makes an output not a number is an error naming the unit and the time
+    path = every_variant["example1"][role]
+    with Unit(path, "diverging") as unit:
+        unit.initialize(0.0, parameters=parameters)
+        with pytest.raises(CosimulationError) as info:
+            for k in range(400):
+                if role == "plant":
+                    unit.set("dW", 0.01)
+                unit.do_step(k * 0.01, 0.01)
+        assert info.value.status == ERROR
+        identifier = INTERFACES[role].model_identifier
+        assert unit.messages[-1].text == (f"{output} is not finite at t = {k * 0.01 + 0.01:g}: {identifier} diverges "
+                                          "beyond what a double holds (check its parameters and inputs)")
+        assert not np.all(np.isfinite(unit.get(output)))  # the values of the failed step, for debugging
+        with pytest.raises(CosimulationError):
+            unit.do_step(k * 0.01, 0.01)
+
+
 def test_calls_the_standard_forbids_are_errors_with_a_message(every_variant):
+    # after an error FMI lets the host read values, restore a state saved before or reset, nothing else (the native
+    # FMUs hold to it): each refused call here is followed by the restore of the state before it
     with Unit(every_variant["example1"]["controller"], "strict") as unit:
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.0, 0.01)  # before initialization
-        assert "DoStep refused" in unit.messages[-1].text and "after initialization" in unit.messages[-1].text
+        def refused(call, *texts, recover=None):
+            state = None if recover else unit.save_state()
+            with pytest.raises(CosimulationError):
+                call()
+            assert all(text in unit.messages[-1].text for text in texts), unit.messages[-1].text
+            recover() if recover else unit.restore_state(state)
+
+        refused(lambda: unit.do_step(0.0, 0.01), "DoStep refused", "after initialization",  # before initialization
+                recover=unit.reset)
         unit.enter_initialization(0.0)
-        with pytest.raises(CosimulationError):
-            unit.set("T1", 0.5)  # before tN: stage 2 would be skipped
-        assert "must come after tN = 1" in unit.messages[-1].text
+        refused(lambda: unit.set("T1", 0.5), "must come after tN = 1",  # before tN: stage 2 would be skipped
+                recover=lambda: (unit.reset(), unit.enter_initialization(0.0)))
         unit.call(f"{unit.prefix}ExitInitializationMode")
-        with pytest.raises(CosimulationError):
-            unit.set("u", [1.0])  # an output
-        assert "is an output" in unit.messages[-1].text
-        with pytest.raises(CosimulationError):
-            unit.set("rho", 2.0)  # a fixed parameter after initialization
-        assert "fixed parameter" in unit.messages[-1].text
+        refused(lambda: unit.set("u", [1.0]), "is an output")
+        refused(lambda: unit.set("rho", 2.0), "fixed parameter")  # a fixed parameter after initialization
         assert float(unit.get("rho")) == 0.9
         unit.do_step(0.0, 0.01)
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.5, 0.01)  # time out of order
-        assert "steps must follow each other" in unit.messages[-1].text
+        refused(lambda: unit.do_step(0.5, 0.01), "steps must follow each other")  # time out of order
         unit.do_step(0.01, 0.01)  # and it carries on where it was
         unit.call(f"{unit.prefix}Terminate")
-        with pytest.raises(CosimulationError):
-            unit.do_step(0.02, 0.01)  # after terminate
-        assert "the FMU is terminated" in unit.messages[-1].text
+        refused(lambda: unit.do_step(0.02, 0.01), "the FMU is terminated")  # after terminate

@@ -7,6 +7,7 @@ answer the check is against it, otherwise against a backward-error bound.
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.linalg.lapack
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -117,6 +118,43 @@ def test_general_eigenvalues_match_numpy(numerics, n):
         # match each eigenvalue to its nearest reference (the orders differ); simple eigenvalues are well conditioned
         gaps = np.abs(values[:, None] - reference[None, :]).min(axis=1)
         assert gaps.max() <= 1e-9 * max(1.0, np.abs(reference).max())
+
+
+@pytest.mark.parametrize("n", SIZES + (120,))
+def test_the_real_schur_form_is_scipys(numerics, n):
+    rng = np.random.default_rng(70 + n)
+    companion = np.diag(np.ones(n - 1), -1)
+    companion[0] = -rng.standard_normal(n)
+    skew = rng.standard_normal((n, n))
+    for A in (rng.standard_normal((n, n)), companion, skew - skew.T, np.triu(skew) + 1e-13 * np.diag(np.ones(n - 1), -1)):
+        status, T, U, values = numerics.schur(A)
+        assert status == LA_OK
+        assert np.abs(U @ T @ U.T - A).max() <= 100 * n * EPS * max(1.0, np.abs(A).max())
+        assert np.abs(U.T @ U - np.eye(n)).max() <= 100 * n * EPS
+        assert np.all(np.tril(T, -2) == 0)
+        for k in np.flatnonzero(np.diag(T, -1)):  # LAPACK's standard 2x2 blocks: a complex pair each
+            assert T[k, k] == T[k + 1, k + 1] and T[k, k + 1] * T[k + 1, k] < 0 and (k == 0 or T[k, k - 1] == 0)
+        assert np.array_equal(values.real, np.diag(T))
+        reference = np.sort(np.diag(scipy.linalg.schur(A, output="real")[0]))
+        assert np.abs(np.sort(np.diag(T)) - reference).max() <= 1e-9 * max(1.0, np.abs(reference).max())
+
+
+@pytest.mark.parametrize("n", (1, 2, 5, 12, 40, 120))
+@pytest.mark.parametrize("gap", [1.0, 1e-7])
+def test_the_lyapunov_solve_on_a_schur_form_is_dtrsyls(numerics, n, gap):
+    # gap: the real part of the eigenvalues nearest the imaginary axis (1e-7: nearly singular, a large solution)
+    rng = np.random.default_rng(80 + n)
+    A = rng.standard_normal((n, n))
+    A -= (np.linalg.eigvals(A).real.max() + gap) * np.eye(n)
+    T = scipy.linalg.schur(A, output="real")[0]
+    G = rng.standard_normal((n, n))
+    C = G + G.T
+    X = numerics.lyapunov_schur(T, C)
+    reference, scale, info = scipy.linalg.lapack.dtrsyl(T, T, C, trana="T", tranb="N", isgn=1)
+    assert info >= 0 and np.array_equal(X, X.T)
+    reference /= scale
+    assert np.abs(X - reference).max() <= 1e-12 / gap * np.abs(reference).max()
+    assert np.abs(T.T @ X + X @ T - C).max() <= 1e3 * n * EPS * np.abs(T).max() * np.abs(X).max()
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (3, 2), (6, 6), (40, 12)])

@@ -42,7 +42,7 @@ def _design(args) -> int:
     if args.json:
         print_json({"scenario": scenario.name, **design.to_dict()})
     else:
-        print(format_design(design, f"{scenario.name}: {scenario.title}"))
+        print(format_design(design, f"{scenario.name}: {scenario.title}", scenario))
     return 0
 
 
@@ -74,19 +74,37 @@ def _note(quiet: bool):
 def _montecarlo(args) -> int:
     from ..analysis.comparison import monte_carlo_summary
     from ..analysis.montecarlo import run_monte_carlo
+    from .reports import format_fork, in_unit, mixed_units_note, results_folder, write_montecarlo_results
 
     scenario = _scenario(args)
-    with progress(args.paths, "montecarlo", "path", quiet=args.json) as advance:
-        # the per-point second moments are the costliest statistic, and nothing here prints them
-        mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
-                             chunk=args.chunk, second_moments=False, progress=advance, notify=_note(args.json))
-    summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic)
+    output = Path(args.output) if args.output else None
+    with removed_if_left_empty(*([output] if output else [])):
+        if output is not None:
+            results_folder(output, scenario, command="montecarlo")  # before the work
+        if args.fork:
+            from ..analysis.forks import check_fork, run_fork
+            check_fork(scenario)  # before the work
+        with progress(args.paths * (2 if args.fork else 1), "montecarlo" + (" and its forks" if args.fork else ""),
+                      "path", quiet=args.json) as advance:
+            # the per-point second moments are the costliest statistic: kept only for the figure of |e| over time
+            mc = run_monte_carlo(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic,
+                                 chunk=args.chunk, second_moments=output is not None, progress=advance,
+                                 notify=_note(args.json))
+            fork = run_fork(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic, chunk=args.chunk,
+                            design=mc.design, progress=advance, notify=_note(args.json)) if args.fork else None
+        summary = monte_carlo_summary(scenario, mc, scheme=args.scheme, antithetic=args.antithetic, fork=fork)
+        if output is not None:
+            from ..analysis.band import error_band
+            band = error_band(scenario, args.paths, scheme=args.scheme, antithetic=args.antithetic, design=mc.design,
+                              mc=mc)
+            summary = write_montecarlo_results(output, scenario, summary, band, plots=not args.no_plots)
     if args.json:
         print_json(summary)
         return 0
     scheme, mean, rms = summary["scheme"], summary["stage_mean_e"], summary["stage_rms_e"]
+    e = scenario.unit("e")
     print(f"{scenario.name}: {args.paths} paths, seed {scenario.seed}, {scheme}")
-    print("stage   mean |e| ± se            RMS |e| ± se")
+    print(f"stage   {in_unit('mean |e|', e and f'[{e}]')} ± se            {in_unit('RMS |e|', e and f'[{e}]')} ± se")
     for stage in range(3):
         print(f"  {stage + 1}     {mean[stage]:.6g} ± {summary['stage_mean_e_se'][stage]:.2g}      "
               f"{rms[stage]:.6g} ± {summary['stage_rms_e_se'][stage]:.2g}")
@@ -107,14 +125,21 @@ def _montecarlo(args) -> int:
         a = mc.adaptation
         print(f"adaptation: per path {a['alarms']:.3g} alarms, {a['redesigns']:.3g} re-designs, {a['refused']:.3g} "
               f"refused; {a['paths_with_alarm']:.1%} of the paths raised an alarm")
-    print(f"E|x(Tf)|²: {summary['E_x_Tf_squared_mc']:.6g} ± {summary['E_x_Tf_squared_mc_se']:.2g} (Monte Carlo), "
-          f"{fmt(summary['E_x_Tf_squared_scheme'])} ({scheme}, exact), {fmt(summary['E_x_Tf_squared_exact'])} "
-          f"(continuous time)")
+    square = summary["units"]["E_x_Tf_squared"]
+    print(f"{in_unit('E|x(Tf)|²', square and f'[{square}]')}: {summary['E_x_Tf_squared_mc']:.6g} ± "
+          f"{summary['E_x_Tf_squared_mc_se']:.2g} (Monte Carlo), {fmt(summary['E_x_Tf_squared_scheme'])} ({scheme}, "
+          f"exact), {fmt(summary['E_x_Tf_squared_exact'])} (continuous time)")
+    if mixed_units_note(scenario):
+        print(f"  {mixed_units_note(scenario)}")
     weak = summary["weak_error"]
     if weak:
         print(f"  the Monte Carlo estimates its scheme's moments; their distance to the continuous-time loop is the "
               f"weak error, not sampling error\n  (weak error of E|x(Tf)|²: {weak['E_x_Tf_squared']:.3g}, of RMS |e| "
               f"by stage: {', '.join(f'{value:.3g}' for value in weak['stage_rms_e'])})")
+    if summary["fork"] is not None:
+        print(format_fork(summary["fork"], scenario))
+    for name, path in summary.get("files", {}).items():
+        print(f"  {name:18s} {path}")
     return 0
 
 
@@ -150,21 +175,28 @@ def _run(args) -> int:
     if args.json:
         print_json(data)
         return 0
+    from .reports import in_unit, mixed_units_note
     rms = data["stage_rms_e"]
     fork = data["fork"]
+    e = scenario.unit("e")
     print(f"{scenario.name}: {scenario.title}")
     print(f"  {data['fmus']} FMUs, seed {data['seed']}, {data['ordering']}, "
           f"exogenous inputs from the {data['exogenous']}, "
           f"{data['steps']} steps in {data['wall_time']:.2f} s ({data['steps_per_second']:.0f} steps/s)")
     print("  stage switches: " + ", ".join(f"t = {s['time']:g} → {s['stage']}" for s in data["switches"]))
-    print(f"  RMS |e| by stage: {rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}")
+    print(f"  RMS |e| by stage: {in_unit(f'{rms[0]:.5g} | {rms[1]:.5g} | {rms[2]:.5g}', e)}")
+    if mixed_units_note(scenario):
+        print(f"    {mixed_units_note(scenario)}")
     if data["ordering"] == "jacobi":
         print("    (jacobi: the controller answers the previous point's inputs, so each stage and its RMS start\n"
               "     one step after the schedule; the fork below uses the schedule's [T1, Tf], hence its stage-3 RMS)")
     print(f"  Ar_hat = {np.round(np.array(data['Ar_hat']), 4).tolist()}")
     print(f"  certificates: max eig H1 = {data['cert2_max_eig']:.3g}, H2 = {data['cert3_max_eig']:.3g}")
-    print(f"  fork at T1 = {fork['T1']:g} (same noise): RMS |e| on [T1, Tf] with stage 3 {fork['stage3']['rms_e']:.5g},"
-          f" staying in stage 2 {fork['stay_in_stage2']['rms_e']:.5g} (ratio {fork['ratio_rms']:.3f})")
+    switched, stayed = (in_unit(f"{fork[key]['rms_e']:.5g}", e) for key in ("stage3", "stay_in_stage2"))
+    print(f"  fork at T1 = {fork['T1']:g} s (same noise): RMS |e| on [T1, Tf] with stage 3 {switched}, staying in "
+          f"stage 2 {stayed} (ratio {fork['ratio_rms']:.3f})")
+    for note in data["notes"]:
+        print(f"  note: {note}")
     if "adaptation" in data:
         adaptation = data["adaptation"]
         for entry in adaptation["log"]:
@@ -233,7 +265,7 @@ def _sweep(args) -> int:
             results_folder(output, scenario)  # before the work
             rows = run_sweep(scenario, grid, args.seeds, backend=args.backend, scheduler=args.scheduler,
                              workers=args.workers, folder=args.fmus, native=args.native, fmi=args.fmi,
-                             table=table, resume=args.resume, progress=advance)
+                             table=table, resume=args.resume, progress=advance, fork=args.fork)
     except KeyboardInterrupt as exc:
         signum = exc.signum if isinstance(exc, interrupts.Interrupted) else signal.SIGINT
         raise interrupts.Interrupted(signum, f"the finished tasks are in {table}, --resume runs the others") from None
@@ -254,6 +286,9 @@ def _sweep(args) -> int:
         rms = " | ".join(f"{value:.4g}" for value in point["mean_rms_e"])
         line = "".join(f"{point['parameters'][name]!s:>10}" for name in names)
         print(f"  {line}  {point['feasible']:>3}/{point['tasks']:<4}  {rms if point['feasible'] else point['reason']}")
+    if args.fork:
+        from .reports import format_sweep_forks
+        print(format_sweep_forks(summary, names, args.fork))
     print(f"  table      {table}")
     for path in plots:
         print(f"  figure     {path}")
@@ -348,7 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = commands.add_parser("sweep", help="grid × seeds on dask.distributed: one table row per task, plots")
     sweep.add_argument("scenario", help="built-in name or a TOML file")
     sweep.add_argument("--grid", action="append", metavar="NAME=V1,V2,…",
-                       help="a swept field (repeatable): rho, T1, tN, h, discount, margin, estimator, method, theorem3")
+                       help="a swept field (repeatable): rho, T1, tN, samples (kept of those up to tN), "
+                            "stage2_length (T1 − tN), noise (a factor on A1 and B2), h, discount, margin, estimator, "
+                            "method, theorem3")
     sweep.add_argument("--seeds", type=int, default=1, help="seeds per grid point, from the scenario's seed on")
     sweep.add_argument("--backend", choices=("engine", "cosim"), default="engine",
                        help="engine: the numpy engine; cosim: the four FMUs through the fmpy master")
@@ -359,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="LocalCluster worker processes (default: the number of cores)")
     sweep.add_argument("-o", "--output", help="results folder (default: results/sweep-SCENARIO)")
     sweep.add_argument("--fmus", default="fmu-build/sweep", help="where the driver builds the FMU sets (cosim)")
+    sweep.add_argument("--fork", type=int, default=0, metavar="PATHS",
+                       help="each task also runs the paired forks over PATHS paths of its seed (engine backend): "
+                            "their ratios and intervals join the table (see docs/stages.md)")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the rows the table already holds for this sweep and run only the other tasks")
     _add_variant_options(sweep)
@@ -373,6 +413,12 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--scheme", choices=SCHEME.values, help="SDE scheme (default: the scenario's)")
     montecarlo.add_argument("--antithetic", action="store_true", help="antithetic Brownian pairs")
     montecarlo.add_argument("--chunk", type=int, default=2000, help="paths per chunk (bounds the memory)")
+    montecarlo.add_argument("--fork", action="store_true",
+                            help="also run, on the same paths, staying in stage 2 after T1, staying in stage 1 after "
+                                 "tN and the oracle designed from the true Ar: paired differences with 95 %% "
+                                 "intervals, beside the exact moments (see docs/stages.md)")
+    montecarlo.add_argument("-o", "--output", help="write summary.json, the per-stage CSV and figures into this folder")
+    montecarlo.add_argument("--no-plots", action="store_true", help="with -o: skip the PNG figures")
     _add_adapt_option(montecarlo)
     montecarlo.add_argument("--json", action="store_true", help="print one JSON object")
     montecarlo.set_defaults(handler=_montecarlo)

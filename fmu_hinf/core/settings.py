@@ -32,6 +32,8 @@ class NumericalSettings:
                                            "point")
     largest_value: float = _setting(1e50, "the largest magnitude an input may have: products of a few such numbers "
                                           "stay finite")
+    grid_max_steps: int = _setting(2**31 - 1, "the most steps of h the communication grid takes between two events "
+                                              "(a step's index fits 32 bits)")
     # -- certificates and margins ----------------------------------------------------------------
     certificate_rtol: float = _setting(1e-9, "certificate tolerance relative to the data scale")
     design_margin: float = _setting(1e-6, "design margin: designs satisfy H(P) = -margin |Q| I, a strict certificate")
@@ -76,6 +78,8 @@ class NumericalSettings:
                                                     "max |Ac|) left of 0, where its Lyapunov operator would be singular")
     fold_test_rtol: float = _setting(1e-6, "above the fold limit: relative residual aimed at by the solves of the "
                                            "fold's test (whose outcome is verified, not trusted)")
+    settle_rounds: int = _setting(4, "designs tried to find the smallest rho both stages meet after an infeasible one")
+    settle_step: float = _setting(1e-6, "relative step up between two such designs")
     # -- Theorem 3 optimisers --------------------------------------------------------------------
     slack: float = _setting(1e-3, "the min-norm design aims at rho / (1 + slack): the certificate keeps a margin")
     budget: int = _setting(200, "iterations allowed to the Theorem 3 optimisers")
@@ -84,6 +88,8 @@ class NumericalSettings:
     memory: int = _setting(10, "L-BFGS pairs kept")
     armijo: float = _setting(1e-4, "L-BFGS sufficient-decrease constant")
     line_search_halvings: int = _setting(40, "L-BFGS: halvings of the step allowed in one line search")
+    curvature_rtol: float = _setting(1e-14, "L-BFGS keeps a pair only with this much curvature (relative)")
+    norm_decrease_rtol: float = _setting(1e-12, "min-norm walk: a gain counts as smaller only by this much (relative)")
     ray_steps: int = _setting(60, "min-norm walk: steps on a ray")
     ray_rtol: float = _setting(1e-10, "min-norm walk: relative tolerance on a ray")
     min_turn: float = _setting(1e-6, "min-norm walk: smallest turn towards -grad rho*")

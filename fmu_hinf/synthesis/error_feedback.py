@@ -3,11 +3,12 @@
 The problem as stated is ill-posed (SPEC §5): the attainable ρ tends to 0 as
 ‖K3‖ grows. Two well-posed designs are offered:
 
-``"min-norm"`` (default)
+``"min-norm"``
     ρ fixed (the scenario's ρ); the smallest-norm K3 whose H2 inequality holds.
     If the open loop (K3 = 0) already attains ρ, that is the answer, and the
-    result says so.
-``"effort"``
+    result says so — and stage 3 then applies no control, which tracks worse
+    than staying in stage 2 (docs/stages.md).
+``"effort"`` (default)
     u'Ru joins the stage-3 performance, so ``min ρ`` over K3 has a finite
     minimiser; K3 is that minimiser and the certificate is issued at the
     scenario's ρ. The minimum *value* is well determined, the minimiser is not:
@@ -44,6 +45,7 @@ import numpy as np
 
 from ..core.errors import InfeasibleRho, InputError
 from ..core.options import DEFAULT_MARGIN, METHOD, THEOREM3
+from ..core.messages import INFEASIBLE_THEOREM3
 from ..core.settings import NUMERICS
 from ..core.systems import AugmentedSystem
 from .certificates import Certificate, certify_theorem3
@@ -237,7 +239,7 @@ def _riccati_min_norm(oracle: _FoldOracle, target: float, starts: list[np.ndarra
         while True:
             ray = here + turn * (downhill - here)
             reached = _ray_to_target(oracle, ray / np.linalg.norm(ray), target, 2 * norm)
-            if reached is not None and np.linalg.norm(reached) < norm * (1 - 1e-12):
+            if reached is not None and np.linalg.norm(reached) < norm * (1 - NUMERICS.norm_decrease_rtol):
                 K3 = reached
                 break
             turn /= 2
@@ -286,7 +288,7 @@ def _lbfgs(oracle: _FoldOracle, K: np.ndarray, budget: int) -> np.ndarray:
             break
         trial_gradient = trial_gradient.ravel()
         step, change = trial - K, trial_gradient - gradient
-        if step @ change > 1e-14 * np.linalg.norm(step) * np.linalg.norm(change):  # curvature information
+        if step @ change > NUMERICS.curvature_rtol * np.linalg.norm(step) * np.linalg.norm(change):  # curvature
             steps.append(step)
             changes.append(change)
             if len(steps) > MEMORY:
@@ -338,7 +340,7 @@ def _lmi_start(system: AugmentedSystem, rho: float | None, effort: bool, margin:
                                 f"({exc})") from None
 
 
-def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str = "min-norm",
+def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str = THEOREM3.default,
                         method: str = "riccati", K2=None, margin: float = DEFAULT_MARGIN,
                         budget: int = BUDGET) -> Theorem3Design:
     """Design the stage-3 error-feedback gain K3 and certify it (Theorem 3).
@@ -407,8 +409,7 @@ def synthesize_theorem3(system: AugmentedSystem, rho: float, *, objective: str =
 
     rho_K3 = oracle.value(K3)
     if rho_K3 > rho:
-        raise InfeasibleRho(f"ρ = {rho:.6g} is infeasible for Theorem 3 ({objective}): the best error-feedback gain "
-                            f"found attains ρ = {rho_K3:.6g}", rho_K3)
+        raise InfeasibleRho(INFEASIBLE_THEOREM3 % (rho, objective, rho_K3), rho_K3)
     P3 = fixed_gain_lyapunov(system, K3, rho, effort=effort, method=method, margin=margin)
     certificate = certify_theorem3(system, P3, K3, rho)
     epsilon = margin * float(np.linalg.norm(system.theorem3(K3, effort=effort).Q, 2))

@@ -3,10 +3,12 @@
 import math
 
 from fmu_hinf.core.grid import communication_grid, locate, time_tolerance
+from fmu_hinf.core.messages import STEP_VARIANCE
 from fmu_hinf.core.signals import SIGNALS, SignalStream, parse_signal
 from fmu_hinf.core.streams import BROWNIAN, path_generator
 from fmu_hinf.fmu.interface import SOURCE
-from fmu_hinf.fmu.slave import Fmi2Status, GuardedSlave
+from fmu_hinf.core.errors import InputError
+from fmu_hinf.fmu.slave import Fmi2Status, GuardedSlave, Rejected
 
 
 class ExogenousSource(GuardedSlave):
@@ -32,7 +34,10 @@ class ExogenousSource(GuardedSlave):
         dimensions = self.config["dimensions"]
         self.streams = {name: SignalStream(parse_signal(name, self.config["disturbances"][name], dimensions["n" + name]),
                                            seed, path) for name in SIGNALS}
-        self.grid = communication_grid(v["t_obs"], float(v["T1"]), float(v["Tf"]), float(v["h"]))
+        try:
+            self.grid = communication_grid(v["t_obs"], float(v["T1"]), float(v["Tf"]), float(v["h"]))
+        except InputError as error:  # a grid too fine: refused as the native source refuses it
+            raise Rejected(str(error)) from None
 
     def start(self):
         self._draw(self.time)
@@ -45,8 +50,7 @@ class ExogenousSource(GuardedSlave):
 
     def step(self, t, h):
         if abs(h - self.drawn_step) > time_tolerance(t + h):
-            self.report(f"the master stepped h = {h:.17g} from t = {t:.17g}, but dW was drawn for the grid's step "
-                        f"{self.drawn_step:.17g}: its variance does not match the step", Fmi2Status.warning)
+            self.report(STEP_VARIANCE % (h, t, self.drawn_step), Fmi2Status.warning)
         self._draw(t + h)
 
     def hidden_state(self):

@@ -10,10 +10,6 @@
 #include "linalg.h"
 
 #define AT(M, cols, i, j) ((M)[(size_t)(i) * (size_t)(cols) + (size_t)(j)])
-#define MAX_SWEEPS 40       /* from core.settings */
-#define LYAPUNOV_RTOL 1e-13  /* from core.settings */
-#define GMRES_RESTART 60     /* from core.settings */
-#define GMRES_CYCLES 200     /* from core.settings */
 
 static double *matrix(size_t rows, size_t cols) { return (double *)calloc((rows * cols) > 0 ? rows * cols : 1, sizeof(double)); }
 
