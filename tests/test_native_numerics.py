@@ -126,7 +126,8 @@ def test_the_real_schur_form_is_scipys(numerics, n):
     companion = np.diag(np.ones(n - 1), -1)
     companion[0] = -rng.standard_normal(n)
     skew = rng.standard_normal((n, n))
-    for A in (rng.standard_normal((n, n)), companion, skew - skew.T, np.triu(skew) + 1e-13 * np.diag(np.ones(n - 1), -1)):
+    nearly_triangular = np.triu(skew) + 1e-13 * np.diag(np.ones(n - 1), -1)
+    for A in (rng.standard_normal((n, n)), companion, skew - skew.T, nearly_triangular):
         status, T, U, values = numerics.schur(A)
         assert status == LA_OK
         assert np.abs(U @ T @ U.T - A).max() <= 100 * n * EPS * max(1.0, np.abs(A).max())

@@ -75,7 +75,8 @@ class NumericalSettings:
                                          "solve of the fold's test")
     fold_preconditioner_gap: float = _setting(1e-6, "above the fold limit: the drift that preconditions a Newton "
                                                     "step is shifted to keep its eigenvalues this far (relative to "
-                                                    "max |Ac|) left of 0, where its Lyapunov operator would be singular")
+                                                    "max |Ac|) left of 0, where its Lyapunov operator would be "
+                                                    "singular")
     fold_test_rtol: float = _setting(1e-6, "above the fold limit: relative residual aimed at by the solves of the "
                                            "fold's test (whose outcome is verified, not trusted)")
     settle_rounds: int = _setting(4, "designs tried to find the smallest rho both stages meet after an infeasible one")

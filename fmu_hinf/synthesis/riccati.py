@@ -456,6 +456,14 @@ def _closed_loop(h: DissipationInequality, P: np.ndarray, gamma: float):
     return M, L, h.A + h.B1 @ L, h.A1 + h.B2 @ L
 
 
+def _fold_parts(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma: float, phi: np.ndarray):
+    """What a Newton step on the fold needs at (P, γ, φ): M, L, Ac, A1c, the residual ``F = H(P) + εI`` and
+    ``Lφ = M⁻¹(B1'φ + B2'φA1c)``, the change of the worst-case gain along φ."""
+    M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
+    F = h.A.T @ P + P @ h.A + h.A1.T @ P @ h.A1 + h.Q + epsilon * np.eye(h.size) + h.S(P) @ L
+    return M, L, A_closed, A1_closed, F, np.linalg.solve(M, (phi @ h.B1 + A1_closed.T @ phi @ h.B2).T)
+
+
 def _null_direction(h: DissipationInequality, P: np.ndarray, gamma: float, sweeps: int = 4) -> np.ndarray:
     """The eigenvector of the closed-loop operator nearest 0, by inverse iteration from I.
 
@@ -479,16 +487,12 @@ def _fold_newton(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma:
     count = weights.size
     x_phi = pack(phi)
     normal = weights * x_phi / (weights * x_phi @ x_phi)     # ⟨φ0, φ⟩ / ⟨φ0, φ0⟩ = 1
-    identity = np.eye(size)
     jacobian = np.zeros((2 * count + 1, 2 * count + 1))
     with np.errstate(all="ignore"):
         try:
             for step in range(1, FOLD_STEPS + 1):
-                M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
-                S = h.S(P)
-                F = h.A.T @ P + P @ h.A + h.A1.T @ P @ h.A1 + h.Q + epsilon * identity + S @ L
+                M, L, A_closed, A1_closed, F, L_phi = _fold_parts(h, epsilon, P, gamma, phi)
                 J = packed_operator(A_closed, A1_closed, A1_closed / 2)
-                L_phi = np.linalg.solve(M, (phi @ h.B1 + A1_closed.T @ phi @ h.B2).T)
                 jacobian[:count, :count] = J
                 jacobian[:count, count] = -pack(L.T @ L)
                 jacobian[count:2 * count, :count] = packed_operator(h.B1 @ L_phi, h.B2 @ L_phi, A1_closed)
@@ -619,14 +623,10 @@ def _fold_newton_operator(h: DissipationInequality, epsilon: float, P: np.ndarra
     size = h.size
     count = size * (size + 1) // 2
     normal = phi / np.sum(phi * phi)  # ⟨normal, φ⟩ = 1 at the start
-    identity = np.eye(size)
     with np.errstate(all="ignore"):
         try:
             for step in range(1, FOLD_STEPS + 1):
-                M, L, A_closed, A1_closed = _closed_loop(h, P, gamma)
-                S = h.S(P)
-                F = h.A.T @ P + P @ h.A + h.A1.T @ P @ h.A1 + h.Q + epsilon * identity + S @ L
-                L_phi = np.linalg.solve(M, (phi @ h.B1 + A1_closed.T @ phi @ h.B2).T)
+                M, L, A_closed, A1_closed, F, L_phi = _fold_parts(h, epsilon, P, gamma, phi)
                 # precondition with the drift of Ac − σI, σ ≥ 0 the least that keeps every real part a gap left of
                 # 0: an iterate may put two eigenvalues of Ac on a sum of 0, where L of Ac itself is singular
                 op = LyapunovOperator(A_closed, A1_closed, hurwitz=False)

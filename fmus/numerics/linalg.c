@@ -41,7 +41,8 @@ static void product(int m, int k, int n, const double *A, size_t ar, size_t ac, 
                 for (r = 0; r < rows; r++)
                     for (c = 0; c < cols; c++) {
                         double sum = 0.0;
-                        for (l = 0; l < k; l++) sum += a[(size_t)r * ar + (size_t)l * ac] * b[(size_t)l * br + (size_t)c * bc];
+                        for (l = 0; l < k; l++)
+                            sum += a[(size_t)r * ar + (size_t)l * ac] * b[(size_t)l * br + (size_t)c * bc];
                         C[(size_t)(i + r) * n + j + c] = sum;
                     }
             }
@@ -447,7 +448,8 @@ static void hessenberg(int n, double *h, double *Zt, double *v) {
     }
 }
 
-/* The standardised Schur factorisation of a real 2x2 matrix [a b; c d] = [cs -sn; sn cs] [aa bb; cc dd] [cs sn; -sn cs]:
+/* The standardised Schur factorisation of a real 2x2 matrix,
+   [a b; c d] = [cs -sn; sn cs] [aa bb; cc dd] [cs sn; -sn cs]:
    cc = 0 (real eigenvalues), or aa = dd and bb cc < 0 (a complex pair) (LAPACK's dlanv2). */
 static void standard_2x2(double *a, double *b, double *c, double *d, double *rt1r, double *rt1i, double *rt2r,
                          double *rt2i, double *cs, double *sn) {
@@ -534,7 +536,8 @@ static int francis(int n, double *h, double *Zt, int full, double *wr, double *w
                     if (k + 1 < n) tst += fabs(H(k + 1, k));
                 }
                 if (fabs(H(k, k - 1)) <= ulp * tst) { /* Ahues and Tisseur's conservative test */
-                    double ab = fmax(fabs(H(k, k - 1)), fabs(H(k - 1, k))), ba = fmin(fabs(H(k, k - 1)), fabs(H(k - 1, k)));
+                    double ab = fmax(fabs(H(k, k - 1)), fabs(H(k - 1, k)));
+                    double ba = fmin(fabs(H(k, k - 1)), fabs(H(k - 1, k)));
                     double aa = fmax(fabs(H(k, k)), fabs(H(k - 1, k - 1) - H(k, k)));
                     double bb = fmin(fabs(H(k, k)), fabs(H(k - 1, k - 1) - H(k, k)));
                     s = aa + ab;

@@ -248,8 +248,8 @@ static int schur_solve(const Lyapunov *op, const double *Q, double *X) {
         Preconditioned context;
         context.op = op, context.scratch = X;
         la_lyapunov_schur(m, op->T, Qs, Y); /* (I + G) X = L^-1(-Qs), from the last sweep */
-        status = gmres(m * m, preconditioned, &context, Y, Z, LYAPUNOV_RTOL, m * m < GMRES_RESTART ? m * m : GMRES_RESTART,
-                       GMRES_CYCLES);
+        status = gmres(m * m, preconditioned, &context, Y, Z, LYAPUNOV_RTOL,
+                       m * m < GMRES_RESTART ? m * m : GMRES_RESTART, GMRES_CYCLES);
         if (status != LA_OK) status = LA_SINGULAR;
     }
 found:
@@ -1025,7 +1025,8 @@ static int approach_round(const Inequality *h, double margin, OperatorWork *w, d
             if (b->solves >= FOLD_APPROACH_STEPS) return RIC_FAILED;
             b->solves++;
             for (i = 0; i < m * m; i++) w->X[i] = b->P[i] + step * b->first[i] + step * step / 2 * b->second[i];
-            found = ric_solve(h, sqrt(b->target), w->X, margin, NEWTON_RTOL, BISECTION_STEPS, w->Y, &solution) == RIC_OK;
+            found = ric_solve(h, sqrt(b->target), w->X, margin, NEWTON_RTOL, BISECTION_STEPS, w->Y, &solution) ==
+                    RIC_OK;
             if (!found) b->target = (b->target + b->gamma) / 2;
         }
         la_copy(m * m, w->Y, b->P);
@@ -1248,7 +1249,8 @@ static int fold_newton_operator(const Inequality *h, double epsilon, double *P, 
             largest_P = fmax(largest_P, fabs(P[i]));
         }
         *gamma += change;
-        converged = fabs(change) <= FOLD_OPERATOR_RTOL * fabs(*gamma) && largest_change <= FOLD_OPERATOR_RTOL * largest_P;
+        converged =
+            fabs(change) <= FOLD_OPERATOR_RTOL * fabs(*gamma) && largest_change <= FOLD_OPERATOR_RTOL * largest_P;
     }
     if (converged && accept_fold_operator(h, P, *gamma, w, S)) {
         result = step - 1;
@@ -1265,8 +1267,8 @@ done:
 
 /* Newton's method on the fold from (P, gamma, phi), dense up to FOLD_LIMIT and on the operator above; the steps when
    it ends on the stabilising fold (S, L filled), 0 otherwise. */
-static int newton_on_fold(const Inequality *h, double epsilon, double *P, double *gamma, double *phi, FoldWork *dense,
-                          OperatorWork *large, double *S, double *L) {
+static int newton_on_fold(const Inequality *h, double epsilon, double *P, double *gamma, double *phi,
+                          FoldWork *dense, OperatorWork *large, double *S, double *L) {
     int steps;
     if (!dense) return fold_newton_operator(h, epsilon, P, gamma, phi, large, S, L);
     steps = fold_newton(h, epsilon, P, gamma, phi, dense, S);
@@ -1276,7 +1278,7 @@ static int newton_on_fold(const Inequality *h, double epsilon, double *P, double
 
 int ric_find_fold(const Inequality *h, double rho_start, double margin, int warm, double *P, double *phi, double *S,
                   double *L, FoldResult *result) {
-    int m = h->m, steps = 0, status = RIC_NO_MEMORY, dense = m <= FOLD_LIMIT, started;
+    int m = h->m, steps = 0, status = RIC_NO_MEMORY, dense = m <= FOLD_LIMIT;
     double epsilon = absolute_margin(h, margin), gamma, rho;
     double *P_start = matrix((size_t)m, (size_t)m), *phi_start = matrix((size_t)m, (size_t)m);
     RiccatiResult solution;
@@ -1303,13 +1305,16 @@ int ric_find_fold(const Inequality *h, double rho_start, double margin, int warm
             goto done;
         }
         gamma = rho * rho;
-        started = null_direction(h, P_start, gamma, &w, phi_start) == LA_OK;
+        if (null_direction(h, P_start, gamma, &w, phi_start) == LA_OK &&
+            (steps = newton_on_fold(h, epsilon, P_start, &gamma, phi_start, &w, &large, S, L)) > 0)
+            goto found;
     } else { /* follow the branch to a start, then (each time Newton's method is refused) ten times closer */
         double rtol = FOLD_APPROACH_RTOL, high = rho_start;
         int round, feasible = 0, allocated;
         Branch b;
         memset(&b, 0, sizeof b);
-        b.P = matrix((size_t)m, (size_t)m), b.first = matrix((size_t)m, (size_t)m), b.second = matrix((size_t)m, (size_t)m);
+        b.P = matrix((size_t)m, (size_t)m), b.first = matrix((size_t)m, (size_t)m);
+        b.second = matrix((size_t)m, (size_t)m);
         allocated = b.P && b.first && b.second;
         feasible = allocated && first_feasible(h, margin, &high, b.P, &solution);
         b.gamma = high * high;
@@ -1326,10 +1331,7 @@ int ric_find_fold(const Inequality *h, double rho_start, double margin, int warm
             goto done;
         }
         if (steps > 0) goto found;
-        started = 0;
     }
-    if (started && (steps = newton_on_fold(h, epsilon, P_start, &gamma, phi_start, dense ? &w : NULL, &large, S, L)) > 0)
-        goto found;
     if (ric_min_rho(h, rho_start, FOLD_BISECTION_RTOL, margin, -1.0, &rho, P, &solution) != RIC_OK ||
         ric_boundary_covariance(h, P, rho, S) != RIC_OK || ric_disturbance_gain(h, P, rho, L) != LA_OK) {
         status = RIC_FAILED;
