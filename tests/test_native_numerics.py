@@ -331,6 +331,17 @@ def test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one(numeric
     assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-10)
 
 
+def test_a_min_norm_gain_walked_on_the_operator_route_equals_the_python_one(numerics):
+    scenario, _ = large_plant_scenario(15, rho=12.0)  # below the open loop's 12.9: the walk on rays runs
+    status, message, out, result = numerics.design(scenario)
+    design = design_from_samples(scenario.plant, scenario.B3, scenario.Q, scenario.R, scenario.rho, scenario.times,
+                                 scenario.Xr, scenario.design, with_rho_min=False)
+    assert status == DESIGN_OK, message
+    assert np.abs(design.K3).max() > 1e-3  # a real gain, not the open loop
+    assert np.abs(out["K3"] - design.K3).max() <= 1e-8 * np.abs(design.K3).max()
+    assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-10)
+
+
 @pytest.mark.parametrize("name, change", [("example1", {"rho": 0.1}), ("example1", {"samples": "constant"}),
                                           ("example3", {"samples": "constant"})])
 def test_a_failed_native_design_says_what_the_python_design_says(numerics, scenarios, name, change):

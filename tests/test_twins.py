@@ -30,6 +30,7 @@ HEADERS = sorted(native.numerics_folder().glob("*.h"))
 TWINS = {
     # linalg.h: the Python twin is numpy / scipy, which the package's numerics call
     "la_mul": "numpy.matmul", "la_mul_tn": "numpy.matmul", "la_mul_nt": "numpy.matmul",
+    "la_mul_symmetric": "numpy.matmul", "la_mul_tn_symmetric": "numpy.matmul",
     "la_congruence": "numpy.matmul", "la_copy": "numpy.copy", "la_identity": "numpy.eye",
     "la_symmetrize": "numpy.transpose", "la_norm_max": "numpy.max", "la_norm_1": "numpy.linalg.norm",
     "la_norm_fro": "numpy.linalg.norm", "la_all_finite": "numpy.isfinite",
@@ -90,6 +91,7 @@ COMPARED_IN = {
                       "test_above_the_dense_limit_the_native_fold_equals_the_python_fold"),
     "design_from_samples": ("test_the_native_design_equals_the_python_design",
                             "test_a_60_state_plant_designs_natively_with_certificates_as_the_python_design_does",
+                            "test_a_min_norm_gain_walked_on_the_operator_route_equals_the_python_one",
                             "test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one",
                             "test_a_failed_native_design_says_what_the_python_design_says"),
     "stream_seed": ("test_every_purpose_and_path_draws_numpys_stream",),
@@ -229,6 +231,15 @@ def _products(numerics):
             out = np.zeros((m, n))
             getattr(numerics.lib, function)(m, k, n, _pointer(_c(left)), _pointer(_c(right)), _pointer(out))
             assert np.abs(out - expected).max() <= 1e-14 * np.abs(A).max() * np.abs(B).max() * k, function
+        # the second product of a congruence A X A' (A' X A), whose result is symmetric: computed half and mirrored
+        G = np.random.default_rng(k).standard_normal((k, k))
+        X = G @ G.T
+        for function, left, right, expected in (("la_mul_symmetric", A, X @ A.T, A @ X @ A.T),
+                                                ("la_mul_tn_symmetric", A.T.copy(), X @ A.T, A @ X @ A.T)):
+            out = np.zeros((m, m))
+            getattr(numerics.lib, function)(m, k, _pointer(_c(left)), _pointer(_c(right)), _pointer(out))
+            assert np.array_equal(out, out.T), function
+            assert np.abs(out - expected).max() <= 1e-14 * np.abs(A).max() ** 2 * np.abs(X).max() * k * k, function
 
 
 def _congruence(numerics):
@@ -431,7 +442,8 @@ def _signals(numerics, scenarios):
 
 
 DIRECT = {
-    "la_mul": _products, "la_mul_tn": _products, "la_mul_nt": _products, "la_congruence": _congruence,
+    "la_mul": _products, "la_mul_tn": _products, "la_mul_nt": _products, "la_mul_symmetric": _products,
+    "la_mul_tn_symmetric": _products, "la_congruence": _congruence,
     "la_copy": _elementwise, "la_identity": _elementwise, "la_transpose": _elementwise, "la_symmetrize": _elementwise,
     "la_norm_max": _elementwise,
     "la_norm_1": _elementwise, "la_norm_fro": _elementwise, "la_all_finite": _elementwise,

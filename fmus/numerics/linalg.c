@@ -15,10 +15,10 @@ static void *workspace(size_t count) { return calloc(count ? count : 1, sizeof(d
    loads, not the arithmetic, bound a product; 2.5 times the speed of a row-by-row update). Every entry is still
    the sum over l in order, as the plain triple loop computes it. */
 static void product(int m, int k, int n, const double *A, size_t ar, size_t ac, const double *B, size_t br,
-                    size_t bc, double *C) {
+                    size_t bc, double *C, int symmetric) {
     int i, j, l, r, c;
     for (i = 0; i < m; i += 4)
-        for (j = 0; j < n; j += 4) {
+        for (j = symmetric ? i : 0; j < n; j += 4) { /* a symmetric C: the blocks on and above the diagonal */
             int rows = m - i < 4 ? m - i : 4, cols = n - j < 4 ? n - j : 4;
             const double *a = A + (size_t)i * ar, *b = B + (size_t)j * bc;
             if (rows == 4 && cols == 4) {
@@ -47,18 +47,29 @@ static void product(int m, int k, int n, const double *A, size_t ar, size_t ac, 
                     }
             }
         }
+    if (symmetric)
+        for (i = 0; i < m; i++)
+            for (j = 0; j < i; j++) C[(size_t)i * n + j] = C[(size_t)j * n + i];
 }
 
 void la_mul(int m, int k, int n, const double *A, const double *B, double *C) {
-    product(m, k, n, A, (size_t)k, 1, B, (size_t)n, 1, C);
+    product(m, k, n, A, (size_t)k, 1, B, (size_t)n, 1, C, 0);
 }
 
 void la_mul_tn(int m, int k, int n, const double *A, const double *B, double *C) {
-    product(m, k, n, A, 1, (size_t)m, B, (size_t)n, 1, C);
+    product(m, k, n, A, 1, (size_t)m, B, (size_t)n, 1, C, 0);
 }
 
 void la_mul_nt(int m, int k, int n, const double *A, const double *B, double *C) {
-    product(m, k, n, A, (size_t)k, 1, B, 1, (size_t)k, C);
+    product(m, k, n, A, (size_t)k, 1, B, 1, (size_t)k, C, 0);
+}
+
+void la_mul_symmetric(int m, int k, const double *A, const double *B, double *C) {
+    product(m, k, m, A, (size_t)k, 1, B, (size_t)m, 1, C, 1);
+}
+
+void la_mul_tn_symmetric(int m, int k, const double *A, const double *B, double *C) {
+    product(m, k, m, A, 1, (size_t)m, B, (size_t)m, 1, C, 1);
 }
 
 void la_congruence(int n, int m, const double *A, const double *X, double *C) {

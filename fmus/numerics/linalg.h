@@ -18,6 +18,10 @@
 void la_mul(int m, int k, int n, const double *A, const double *B, double *C);
 void la_mul_tn(int m, int k, int n, const double *A, const double *B, double *C);
 void la_mul_nt(int m, int k, int n, const double *A, const double *B, double *C);
+/* C (m x m) = A B or A' B when the product is known to be symmetric (the second product of a congruence): the half on
+   and above the diagonal, mirrored, so C is exactly symmetric. */
+void la_mul_symmetric(int m, int k, const double *A, const double *B, double *C);
+void la_mul_tn_symmetric(int m, int k, const double *A, const double *B, double *C);
 /* C (m x m) = A' X A for A (n x m), X (n x n). */
 void la_congruence(int n, int m, const double *A, const double *X, double *C);
 void la_copy(int count, const double *source, double *target);

@@ -105,22 +105,22 @@ done:
     return status;
 }
 
-/* Y = U'XU (to = 1) or UXU' (to = 0) */
+/* Y = U'XU (to = 1) or UXU' (to = 0) for a symmetric X */
 static void change_basis(const Lyapunov *op, const double *X, double *Y, int to) {
     int m = op->m;
     if (to) {
         la_mul(m, m, m, X, op->U, op->work);
-        la_mul_tn(m, m, m, op->U, op->work, Y);
+        la_mul_tn_symmetric(m, m, op->U, op->work, Y);
     } else {
         la_mul_nt(m, m, m, X, op->U, op->work);
-        la_mul(m, m, m, op->U, op->work, Y);
+        la_mul_symmetric(m, m, op->U, op->work, Y);
     }
 }
 
-/* out = Ns'XNs, the diffusion part in Schur coordinates */
+/* out = Ns'XNs, the diffusion part in Schur coordinates, for a symmetric X */
 static void diffusion(const Lyapunov *op, const double *X, double *out) {
     la_mul(op->m, op->m, op->m, X, op->Ns, op->work);
-    la_mul_tn(op->m, op->m, op->m, op->Ns, op->work, out);
+    la_mul_tn_symmetric(op->m, op->m, op->Ns, op->work, out);
 }
 
 /* Y = C - Ns'XNs in Schur coordinates (Y may be C) */

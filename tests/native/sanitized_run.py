@@ -2,7 +2,8 @@
 
 Run as ``LD_PRELOAD="libasan.so libubsan.so" python sanitized_run.py FOLDER``: builds Example 1's and
 Example 2's native FMUs (FMI 2.0 and 3.0) with the sanitizers, runs every ordering with the fork at T1
-(FMU states), resets, and the calls the standard forbids, then the designs of all three examples; any
+(FMU states), resets, and the calls the standard forbids, then the designs of all three examples and of a
+15-state plant (its augmented system above every dense limit); any
 memory error or undefined behaviour is reported on stderr by the sanitizers themselves.
 """
 
@@ -62,6 +63,9 @@ def main(folder: Path) -> None:
                 numerics.design(load_scenario(name), estimator=estimator, theorem3=theorem3)
     numerics.design(load_scenario("example1"), rho=0.8, theorem3="min-norm")
     numerics.design(load_scenario("example1"), rho=0.1)
+    from large_plants import large_plant_scenario
+    for rho in (300.0, 12.0):  # augmented 30, above the dense limits: the open loop's fold, then a walk of gains
+        numerics.design(large_plant_scenario(15, rho=rho)[0])
     print("sanitized run complete")
 
 
