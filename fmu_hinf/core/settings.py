@@ -61,7 +61,7 @@ class NumericalSettings:
     fold_bisection_rtol: float = _setting(1e-9, "relative width of the bracket where the fold is bisected")
     fold_shift: float = _setting(1e-8, "relative shift of the closed-loop operator that tests a fold for the "
                                        "stabilising one")
-    fold_approach_rtol: float = _setting(0.1, "above the fold limit: the predicted relative distance to the fold at "
+    fold_approach_rtol: float = _setting(0.3, "above the fold limit: the predicted relative distance to the fold at "
                                               "which Newton's method takes over from following the branch")
     fold_approach_steps: int = _setting(40, "above the fold limit: Riccati solves allowed to follow the branch "
                                             "towards the fold")
