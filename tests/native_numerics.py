@@ -99,6 +99,19 @@ class Numerics:
         status = self.lib.la_eigenvalues(A.shape[0], _pointer(A), _pointer(real), _pointer(imaginary))
         return status, real + 1j * imaginary
 
+    def schur(self, A):
+        A = self._in(A)
+        n = A.shape[0]
+        T, U, real, imaginary = np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n)
+        status = self.lib.la_schur(n, _pointer(A), _pointer(T), _pointer(U), _pointer(real), _pointer(imaginary))
+        return status, T, U, real + 1j * imaginary
+
+    def lyapunov_schur(self, T, C):
+        T, C = self._in(T), self._in(C)
+        X = np.zeros_like(C)
+        self.lib.la_lyapunov_schur(T.shape[0], _pointer(T), _pointer(C), _pointer(X))
+        return X
+
     def svd(self, A):
         A = self._in(A)
         m, n = A.shape

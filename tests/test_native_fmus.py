@@ -22,11 +22,11 @@ from conftest import EXAMPLES, NATIVE
 from fmu_hinf.analysis.engine import simulate
 from fmu_hinf.app.scenario_files import scenario_from_dict, scenario_to_dict
 from fmu_hinf.core.errors import CosimulationError, InputError
+from fmu_hinf.core.settings import NUMERICS
 from fmu_hinf.cosim.master import Master, run_cosimulation
 from fmu_hinf.cosim.unit import Unit
 from fmu_hinf.fmu.build import build_fmus, validate
 from fmu_hinf.fmu.interface import INTERFACES
-from fmu_hinf.fmu.native import STATE_LIMIT
 
 pytestmark = pytest.mark.slow
 ROLES = tuple(INTERFACES)
@@ -276,7 +276,7 @@ def test_the_logm_estimator_runs_in_the_native_controller(built_native, scenario
 
 
 def test_a_plant_beyond_the_size_limit_is_refused_before_anything_is_compiled(scenarios, tmp_path):
-    n = STATE_LIMIT + 1
+    n = NUMERICS.native_state_limit + 1
     data = scenario_to_dict(scenarios["example1"])
     times = np.linspace(0.0, 1.0, n + 2)  # Theorem 1 needs N ≥ n
     data["observation"]["times"] = times.tolist()
@@ -289,7 +289,7 @@ def test_a_plant_beyond_the_size_limit_is_refused_before_anything_is_compiled(sc
     scenario = scenario_from_dict(data)
     with pytest.raises(InputError) as info:
         build_fmus(scenario, tmp_path, native=True)
-    assert str(info.value).startswith(f"plant.A: the native FMUs take n <= {STATE_LIMIT} states")
+    assert str(info.value).startswith(f"plant.A: the native FMUs take n <= {NUMERICS.native_state_limit} states")
     assert not any(tmp_path.iterdir())
 
 

@@ -7,18 +7,21 @@ answer the check is against it, otherwise against a backward-error bound.
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.linalg.lapack
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import EXAMPLES, random_stable
+from large_plants import large_plant_scenario
 from native_numerics import DESIGN_OK, LA_DOMAIN, LA_OK, LA_SINGULAR, Numerics
 from fmu_hinf.core.adaptation import THRESHOLD_SEED, detection_threshold, window_fit, window_statistics
 from fmu_hinf.core.errors import InputError
 from fmu_hinf.core.grid import communication_grid
 from fmu_hinf.core.streams import BROWNIAN, DISTURBANCE, path_generator, plain_generator
 from fmu_hinf.synthesis.lyapunov import mean_square_stable, solve_generalized_lyapunov
-from fmu_hinf.synthesis.pipeline import design_scenario
-from fmu_hinf.synthesis.riccati import find_fold
+from fmu_hinf.synthesis.pipeline import design_from_samples, design_scenario
+from fmu_hinf.core.systems import AugmentedSystem, Plant
+from fmu_hinf.synthesis.riccati import FOLD_LIMIT, find_fold
 
 EPS = np.finfo(float).eps
 
@@ -116,6 +119,44 @@ def test_general_eigenvalues_match_numpy(numerics, n):
         # match each eigenvalue to its nearest reference (the orders differ); simple eigenvalues are well conditioned
         gaps = np.abs(values[:, None] - reference[None, :]).min(axis=1)
         assert gaps.max() <= 1e-9 * max(1.0, np.abs(reference).max())
+
+
+@pytest.mark.parametrize("n", SIZES + (120,))
+def test_the_real_schur_form_is_scipys(numerics, n):
+    rng = np.random.default_rng(70 + n)
+    companion = np.diag(np.ones(n - 1), -1)
+    companion[0] = -rng.standard_normal(n)
+    skew = rng.standard_normal((n, n))
+    nearly_triangular = np.triu(skew) + 1e-13 * np.diag(np.ones(n - 1), -1)
+    for A in (rng.standard_normal((n, n)), companion, skew - skew.T, nearly_triangular):
+        status, T, U, values = numerics.schur(A)
+        assert status == LA_OK
+        assert np.abs(U @ T @ U.T - A).max() <= 100 * n * EPS * max(1.0, np.abs(A).max())
+        assert np.abs(U.T @ U - np.eye(n)).max() <= 100 * n * EPS
+        assert np.all(np.tril(T, -2) == 0)
+        for k in np.flatnonzero(np.diag(T, -1)):  # LAPACK's standard 2x2 blocks: a complex pair each
+            assert T[k, k] == T[k + 1, k + 1] and T[k, k + 1] * T[k + 1, k] < 0 and (k == 0 or T[k, k - 1] == 0)
+        assert np.array_equal(values.real, np.diag(T))
+        reference = np.sort(np.diag(scipy.linalg.schur(A, output="real")[0]))
+        assert np.abs(np.sort(np.diag(T)) - reference).max() <= 1e-9 * max(1.0, np.abs(reference).max())
+
+
+@pytest.mark.parametrize("n", (1, 2, 5, 12, 40, 120))
+@pytest.mark.parametrize("gap", [1.0, 1e-7])
+def test_the_lyapunov_solve_on_a_schur_form_is_dtrsyls(numerics, n, gap):
+    # gap: the real part of the eigenvalues nearest the imaginary axis (1e-7: nearly singular, a large solution)
+    rng = np.random.default_rng(80 + n)
+    A = rng.standard_normal((n, n))
+    A -= (np.linalg.eigvals(A).real.max() + gap) * np.eye(n)
+    T = scipy.linalg.schur(A, output="real")[0]
+    G = rng.standard_normal((n, n))
+    C = G + G.T
+    X = numerics.lyapunov_schur(T, C)
+    reference, scale, info = scipy.linalg.lapack.dtrsyl(T, T, C, trana="T", tranb="N", isgn=1)
+    assert info >= 0 and np.array_equal(X, X.T)
+    reference /= scale
+    assert np.abs(X - reference).max() <= 1e-12 / gap * np.abs(reference).max()
+    assert np.abs(T.T @ X + X @ T - C).max() <= 1e3 * n * EPS * np.abs(T).max() * np.abs(X).max()
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (3, 2), (6, 6), (40, 12)])
@@ -225,6 +266,28 @@ def test_the_fold_of_theorem_3_equals_the_python_fold(numerics, designs, name):
         assert np.abs(S - fold.S).max() <= 1e-6
 
 
+def operator_route_system(n: int, seed: int) -> AugmentedSystem:
+    """A random stable plant of n states whose augmented system (2n) is above the dense fold limit."""
+    rng = np.random.default_rng(seed)
+    plant = Plant(A=random_stable(n, rng) / np.sqrt(n), B=rng.standard_normal((n, 2)), B1=rng.standard_normal((n, 1)),
+                  A1=0.02 * rng.standard_normal((n, n)) / np.sqrt(n), B2=rng.standard_normal((n, 1)), x0=np.ones(n))
+    return AugmentedSystem(plant, random_stable(n, rng) / np.sqrt(n), np.ones((n, 1)), np.eye(n), np.eye(2))
+
+
+@pytest.mark.parametrize("effort", [False, True])
+def test_above_the_dense_limit_the_native_fold_equals_the_python_fold(numerics, effort):
+    system = operator_route_system(15, 0)
+    assert 2 * system.n > FOLD_LIMIT
+    for K3 in (np.zeros((2, 15)), 0.1 * np.ones((2, 15)), -0.05 * np.ones((2, 15))):
+        h = system.theorem3(K3, effort=effort)
+        status, result, P, S = numerics.find_fold(h, 1.0, 1e-6)
+        fold = find_fold(h, 1.0, margin=1e-6)
+        assert status == 0 and result.newton_steps > 0 and fold.newton_steps > 0
+        assert result.rho == pytest.approx(fold.rho, rel=1e-12)
+        assert np.abs(P - fold.P).max() <= 1e-9 * np.abs(fold.P).max()
+        assert np.abs(S - fold.S).max() <= 1e-7
+
+
 @pytest.mark.parametrize("name", EXAMPLES)
 @pytest.mark.parametrize("estimator", ["difference", "logm"])
 @pytest.mark.parametrize("theorem3", ["effort", "min-norm"])
@@ -242,6 +305,23 @@ def test_the_native_design_equals_the_python_design(numerics, scenarios, name, e
     assert result.cert2_max_eig == pytest.approx(design.stage2.certificate.max_eig_H, rel=1e-6)
 
 
+@pytest.mark.slow
+def test_a_60_state_plant_designs_natively_with_certificates_as_the_python_design_does(numerics):
+    # the controller's design at tN (no smallest-ρ bisection) on a plant of realistic size: augmented 120, above
+    # every dense limit, Theorem 3's fold found on the closed-loop operator
+    scenario, _ = large_plant_scenario(60)
+    status, message, out, result = numerics.design(scenario)
+    assert status == DESIGN_OK, message
+    design = design_from_samples(scenario.plant, scenario.B3, scenario.Q, scenario.R, scenario.rho, scenario.times,
+                                 scenario.Xr, scenario.design, with_rho_min=False)
+    assert design.stage2.certificate.passed and design.stage3.certificate.passed
+    assert result.cert2_max_eig <= 0 and result.cert3_max_eig <= 0
+    assert result.cert2_min_eig_M > 0 and result.cert3_min_eig_M > 0
+    assert np.abs(out["Ar_hat"] - design.estimate.Ar_hat).max() <= 1e-9 * np.abs(design.estimate.Ar_hat).max()
+    assert np.abs(out["K2"] - design.K2).max() <= 1e-9 * np.abs(design.K2).max()
+    assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-6)
+
+
 def test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one(numerics, scenarios):
     scenario = scenarios["example1"]
     status, message, out, result = numerics.design(scenario, rho=0.8, theorem3="min-norm")
@@ -249,6 +329,17 @@ def test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one(numeric
     assert status == DESIGN_OK, message
     assert abs(out["K3"][0, 0]) > 0.05  # a real gain, not the open loop
     assert np.abs(out["K3"] - design.K3).max() <= 1e-8
+    assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-10)
+
+
+def test_a_min_norm_gain_walked_on_the_operator_route_equals_the_python_one(numerics):
+    scenario, _ = large_plant_scenario(15, rho=12.0)  # below the open loop's 12.9: the walk on rays runs
+    status, message, out, result = numerics.design(scenario)
+    design = design_from_samples(scenario.plant, scenario.B3, scenario.Q, scenario.R, scenario.rho, scenario.times,
+                                 scenario.Xr, scenario.design, with_rho_min=False)
+    assert status == DESIGN_OK, message
+    assert np.abs(design.K3).max() > 1e-3  # a real gain, not the open loop
+    assert np.abs(out["K3"] - design.K3).max() <= 1e-8 * np.abs(design.K3).max()
     assert result.rho_K3 == pytest.approx(design.stage3.rho_K3, rel=1e-10)
 
 

@@ -30,6 +30,7 @@ HEADERS = sorted(native.numerics_folder().glob("*.h"))
 TWINS = {
     # linalg.h: the Python twin is numpy / scipy, which the package's numerics call
     "la_mul": "numpy.matmul", "la_mul_tn": "numpy.matmul", "la_mul_nt": "numpy.matmul",
+    "la_mul_symmetric": "numpy.matmul", "la_mul_tn_symmetric": "numpy.matmul",
     "la_congruence": "numpy.matmul", "la_copy": "numpy.copy", "la_identity": "numpy.eye",
     "la_symmetrize": "numpy.transpose", "la_norm_max": "numpy.max", "la_norm_1": "numpy.linalg.norm",
     "la_norm_fro": "numpy.linalg.norm", "la_all_finite": "numpy.isfinite",
@@ -37,6 +38,8 @@ TWINS = {
     "la_lu_solve_transposed": "scipy.linalg.lu_solve", "la_solve": "numpy.linalg.solve",
     "la_inverse": "numpy.linalg.inv", "la_cholesky": "numpy.linalg.cholesky", "la_sym_eig": "numpy.linalg.eigh",
     "la_eigenvalues": "numpy.linalg.eigvals", "la_svd": "numpy.linalg.svd", "la_lstsq": "numpy.linalg.lstsq",
+    "la_transpose": "numpy.transpose", "la_schur": "scipy.linalg.schur",
+    "la_lyapunov_schur": "scipy.linalg.lapack.dtrsyl",
     "la_expm": "scipy.linalg.expm", "la_logm": "scipy.linalg.logm",
     # riccati.h
     "gl_solve": "fmu_hinf.synthesis.lyapunov.solve_generalized_lyapunov",
@@ -80,6 +83,8 @@ COMPARED_IN = {
     "la_cholesky": ("test_cholesky_matches_numpy", "test_cholesky_refuses_an_indefinite_matrix"),
     "la_sym_eig": ("test_symmetric_eigenvalues_and_vectors_match_numpy",),
     "la_eigenvalues": ("test_general_eigenvalues_match_numpy",),
+    "la_schur": ("test_the_real_schur_form_is_scipys",),
+    "la_lyapunov_schur": ("test_the_lyapunov_solve_on_a_schur_form_is_dtrsyls",),
     "la_svd": ("test_svd_matches_numpy", "test_svd_of_an_exactly_rank_one_matrix_converges"),
     "la_lstsq": ("test_least_squares_is_numpys_minimum_norm_solution",),
     "la_expm": ("test_matrix_exponential_matches_scipy", "test_matrix_exponential_of_a_nilpotent_matrix_is_its_finite_series"),
@@ -87,8 +92,11 @@ COMPARED_IN = {
                 "test_matrix_logarithm_refuses_a_negative_real_eigenvalue"),
     "gl_solve": ("test_generalized_lyapunov_solves_match_the_python_solver",),
     "mean_square_stable": ("test_mean_square_stability_agrees_with_python",),
-    "ric_find_fold": ("test_the_fold_of_theorem_3_equals_the_python_fold",),
+    "ric_find_fold": ("test_the_fold_of_theorem_3_equals_the_python_fold",
+                      "test_above_the_dense_limit_the_native_fold_equals_the_python_fold"),
     "design_from_samples": ("test_the_native_design_equals_the_python_design",
+                            "test_a_60_state_plant_designs_natively_with_certificates_as_the_python_design_does",
+                            "test_a_min_norm_gain_walked_on_the_operator_route_equals_the_python_one",
                             "test_a_min_norm_gain_below_the_open_loop_level_equals_the_python_one",
                             "test_a_failed_native_design_says_what_the_python_design_says"),
     "stream_seed": ("test_every_purpose_and_path_draws_numpys_stream",),
@@ -109,6 +117,9 @@ TWINNED_MODULES = ("fmu_hinf.core.grid", "fmu_hinf.core.streams", "fmu_hinf.core
 
 PYTHON_ONLY = {
     "fmu_hinf.synthesis.lyapunov.LyapunovFailure": "an exception; the C side returns a status",
+    "fmu_hinf.synthesis.lyapunov.LyapunovOperator": "the operator on one Schur form; in C riccati.c's static Lyapunov, "
+                                                    "whose exported parts la_schur and la_lyapunov_schur twin "
+                                                    "scipy's schur and dtrsyl",
     "fmu_hinf.synthesis.lyapunov.pack": "the packed Kronecker operator of the Python solver; gl_solve's dense "
                                         "solve forms its own",
     "fmu_hinf.synthesis.lyapunov.unpack": "as pack",
@@ -234,6 +245,15 @@ def _products(numerics):
             out = np.zeros((m, n))
             getattr(numerics.lib, function)(m, k, n, _pointer(_c(left)), _pointer(_c(right)), _pointer(out))
             assert np.abs(out - expected).max() <= 1e-14 * np.abs(A).max() * np.abs(B).max() * k, function
+        # the second product of a congruence A X A' (A' X A), whose result is symmetric: computed half and mirrored
+        G = np.random.default_rng(k).standard_normal((k, k))
+        X = G @ G.T
+        for function, left, right, expected in (("la_mul_symmetric", A, X @ A.T, A @ X @ A.T),
+                                                ("la_mul_tn_symmetric", A.T.copy(), X @ A.T, A @ X @ A.T)):
+            out = np.zeros((m, m))
+            getattr(numerics.lib, function)(m, k, _pointer(_c(left)), _pointer(_c(right)), _pointer(out))
+            assert np.array_equal(out, out.T), function
+            assert np.abs(out - expected).max() <= 1e-14 * np.abs(A).max() ** 2 * np.abs(X).max() * k * k, function
 
 
 def _congruence(numerics):
@@ -256,10 +276,11 @@ def _elementwise(numerics):
     bad = _c(A)
     bad[2, 3] = np.inf
     assert lib.la_all_finite(A.size, _pointer(_c(A))) == 1 and lib.la_all_finite(A.size, _pointer(bad)) == 0
-    copy, eye = np.zeros_like(A), np.zeros((5, 5))
+    copy, eye, transposed = np.zeros_like(A), np.zeros((5, 5)), np.zeros((6, 4))
     lib.la_copy(A.size, _pointer(_c(A)), _pointer(copy))
     lib.la_identity(5, _pointer(eye))
-    assert np.array_equal(copy, A) and np.array_equal(eye, np.eye(5))
+    lib.la_transpose(4, 6, _pointer(_c(A)), _pointer(transposed))
+    assert np.array_equal(copy, A) and np.array_equal(eye, np.eye(5)) and np.array_equal(transposed, A.T)
     S = _c(rng.standard_normal((5, 5)))
     expected = (S + S.T) / 2
     lib.la_symmetrize(5, _pointer(S))
@@ -435,8 +456,10 @@ def _signals(numerics, scenarios):
 
 
 DIRECT = {
-    "la_mul": _products, "la_mul_tn": _products, "la_mul_nt": _products, "la_congruence": _congruence,
-    "la_copy": _elementwise, "la_identity": _elementwise, "la_symmetrize": _elementwise, "la_norm_max": _elementwise,
+    "la_mul": _products, "la_mul_tn": _products, "la_mul_nt": _products, "la_mul_symmetric": _products,
+    "la_mul_tn_symmetric": _products, "la_congruence": _congruence,
+    "la_copy": _elementwise, "la_identity": _elementwise, "la_transpose": _elementwise, "la_symmetrize": _elementwise,
+    "la_norm_max": _elementwise,
     "la_norm_1": _elementwise, "la_norm_fro": _elementwise, "la_all_finite": _elementwise,
     "la_lu_factor": _lu, "la_lu_solve": _lu, "la_lu_solve_transposed": _lu, "la_inverse": _lu,
     "ric_terms": _inequality_parts, "ric_M": _inequality_parts, "ric_control_gain": _inequality_parts,

@@ -40,9 +40,6 @@ from .bundle import digest, fmus_source_folder
 from .interface import (ADAPTATION_FIELDS, INTERFACES, Interface, Variable, dimensions, element_names,
                         unit_definitions)
 
-STATE_LIMIT = 20
-"""The largest plant state dimension n the native FMUs take (the controller's augmented system is 2n)."""
-
 FMI_VERSIONS = (2, 3)
 NUMERICS_SOURCES = {
     "plant": (),
@@ -413,8 +410,9 @@ def check_supported(scenario) -> None:
             if value > settings.NUMERICS.native_detector_limit:
                 raise InputError(f"adaptation.{field}", messages.NATIVE_DETECTOR_LIMIT
                                  % (settings.NUMERICS.native_detector_limit, value))
-    if scenario.n > STATE_LIMIT:
-        raise InputError("plant.A", f"the native FMUs take n <= {STATE_LIMIT} states (the controller's augmented "
+    limit = settings.NUMERICS.native_state_limit
+    if scenario.n > limit:
+        raise InputError("plant.A", f"the native FMUs take n <= {limit} states (the controller's augmented "
                                     f"system is 2n), got n = {scenario.n}; use the Python-source FMUs")
 
 

@@ -10,8 +10,9 @@
 #define RIC_NO_MEMORY 2
 
 /* The limits and tolerances (KRONECKER_LIMIT, FOLD_LIMIT, BISECTION_STEPS, ...) are fmu_hinf.core.settings', in the
-   generated settings.h. The fold is found by Newton's method up to FOLD_LIMIT (its Jacobian has m(m+1) + 1 rows);
-   larger sizes bisect to FOLD_BISECTION_RTOL, as does a Newton's method that does not end on the stabilising fold. */
+   generated settings.h. Newton's steps on the fold are solved with their dense Jacobian (m(m+1) + 1 rows) up to
+   FOLD_LIMIT and on the closed-loop operator above; a Newton's method that does not end on the stabilising fold gives
+   way to a bisection to FOLD_BISECTION_RTOL. */
 #include "settings.h"
 
 /* One inequality H(P) <= 0 for dz = (A z + B u + B1 v) dt + (A1 z + B2 v) dW with cost z'Qz + u'Ru - rho^2 |v|^2:
