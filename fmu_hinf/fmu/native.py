@@ -437,51 +437,59 @@ def _translation_unit_key(folder: Path, name: str, command: tuple) -> str:
     return hasher.hexdigest()
 
 
-def _run(command: list[str], compiler: str) -> None:
+def _run(command: list[str], compiler: str, environment: dict | None = None) -> None:
     try:
-        subprocess.run(command, check=True, capture_output=True, text=True)
+        subprocess.run(command, check=True, capture_output=True, text=True, env=environment)
     except FileNotFoundError:
         raise BuildError(f"no C compiler ({compiler}) found; the native FMUs need one") from None
     except subprocess.CalledProcessError as error:
         raise BuildError(f"compiling the native FMU failed:\n{error.stderr[-3000:]}") from None
 
 
-def compile_binary(folder: Path, files: list[str], target: Path, *, compiler: str = "cc",
-                   flags: tuple | None = None) -> None:
+def compile_binary(folder: Path, files: list[str], target: Path, *, compiler: str | tuple = "cc",
+                   flags: tuple | None = None, link_flags: tuple = (), environment: dict | None = None) -> None:
     """Compile the sources in ``folder`` into the shared library ``target`` (libc and libm only).
 
     Each file is compiled on its own, in parallel, and its object is kept for this process under the hash of
     its text, the headers it includes and the command: the numerics the four FMUs share, and every file of
-    the next scenario's FMUs that its dimensions do not touch, are compiled once.
+    the next scenario's FMUs that its dimensions do not touch, are compiled once. ``compiler`` is a program or
+    a command (a cross compiler with its target); ``link_flags`` go to the link only, ``environment`` to both.
     """
     target.parent.mkdir(parents=True, exist_ok=True)
     flags = COMPILER_FLAGS if flags is None else flags
+    command = (compiler,) if isinstance(compiler, str) else tuple(compiler)
+    compiler = " ".join(command)
     if not _object_folder:
         _object_folder.append(Path(tempfile.mkdtemp(prefix="fmu_hinf_objects_")))
         atexit.register(shutil.rmtree, _object_folder[0], True)
     compile_flags = tuple(flag for flag in flags if flag != "-shared")
 
     def compiled(name: str) -> Path:
-        key = _translation_unit_key(folder, name, (compiler, *compile_flags))
+        key = _translation_unit_key(folder, name, (*command, *compile_flags))
         if key not in _object_cache:
             obj = _object_folder[0] / f"{key}.o"
-            _run([compiler, *compile_flags, f"-I{folder}", "-c", str(folder / name), "-o", str(obj)], compiler)
+            _run([*command, *compile_flags, f"-I{folder}", "-c", str(folder / name), "-o", str(obj)], compiler,
+                 environment)
             _object_cache[key] = obj
         return _object_cache[key]
 
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         objects = list(pool.map(compiled, files))
-    _run([compiler, *flags, *[str(obj) for obj in objects], "-o", str(target), "-lm"], compiler)
+    _run([*command, *flags, *[str(obj) for obj in objects], "-o", str(target), *link_flags, "-lm"], compiler,
+         environment)
 
 
 def token_of(role: str, fmi: int, digest: str) -> str:
     return "{" + str(uuid.UUID(hashlib.sha256(f"{role}:{fmi}:{digest}".encode()).hexdigest()[:32])) + "}"
 
 
-def build_native_fmu(role: str, scenario, fmi: int, work: Path, unique: str, description: str) -> Path:
+def build_native_fmu(role: str, scenario, fmi: int, work: Path, unique: str, description: str,
+                     binaries=None) -> Path:
     """One native FMU of a scenario in ``work``; returns the path of the .fmu (not yet validated).
 
-    ``unique`` (the FMU's digest) makes its GUID / instantiation token.
+    ``unique`` (the FMU's digest) makes its GUID / instantiation token. ``binaries(sources, files, folder,
+    identifier)`` compiles the binaries into ``folder`` (the FMU's ``binaries/``); by default, the linux64
+    (x86_64-linux) one with cc.
     """
     if fmi not in FMI_VERSIONS:
         raise InputError("fmi", f"FMI version {fmi} is not one of {FMI_VERSIONS}")
@@ -492,8 +500,10 @@ def build_native_fmu(role: str, scenario, fmi: int, work: Path, unique: str, des
     stage = work / f"{role}-fmi{fmi}"
     sources = stage / "sources"
     files = write_sources(role, scenario, fmi, sources, token)
-    binary = stage / "binaries" / PLATFORM_FOLDER[fmi] / f"{identifier}.so"
-    compile_binary(sources, files, binary)
+    if binaries is None:
+        compile_binary(sources, files, stage / "binaries" / PLATFORM_FOLDER[fmi] / f"{identifier}.so")
+    else:
+        binaries(sources, files, stage / "binaries", identifier)
     slots = layout(interface, dimensions(scenario))
     (stage / "modelDescription.xml").write_bytes(model_description(
         interface, scenario, slots, interface.start_values(scenario), token, fmi, description, files))
