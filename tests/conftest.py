@@ -64,11 +64,13 @@ NATIVE = ((2, "native-fmi2"), (3, "native-fmi3"))
 def built_native(tmp_path_factory, scenarios):
     """The native FMUs of each built-in example, FMI 2.0 and 3.0: ``{(name, fmi): BuiltFmus}``.
 
-    Built without validation; ``test_native_fmus`` validates every one of them once.
+    Built without validation; ``test_native_fmus`` validates every one of them once. They carry this machine's
+    binary only (what runs here); ``test_platforms`` builds every platform.
     """
     from fmu_hinf.fmu.build import build_fmus
+    from fmu_hinf.fmu.platforms import host_platform
     return {(name, fmi): build_fmus(scenario, tmp_path_factory.mktemp(f"{name}-native-fmi{fmi}"), native=True,
-                                    fmi=fmi, check=False)
+                                    fmi=fmi, check=False, platforms=[host_platform(fmi)])
             for name, scenario in scenarios.items() for fmi, _ in NATIVE}
 
 

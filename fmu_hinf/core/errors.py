@@ -104,6 +104,10 @@ class EstimationWarning(UserWarning):
     """The Theorem 1 estimate exists but is not unique (rank-deficient samples)."""
 
 
+class PlatformWarning(UserWarning):
+    """A native build left platforms out: the installed toolchain cannot build them (the warning says why)."""
+
+
 class SamplingWarning(UserWarning):
     """The controller took a sample of xr later than its observation time (the master's grid misses it)."""
 

@@ -15,8 +15,12 @@ Each FMU carries
   logs; libpython promoted to global scope in hosts without Python), in front
   of pythonfmu's own binary. ``plain=True`` keeps pythonfmu's binary alone.
 
+A native FMU carries the binaries of the platforms :mod:`.platforms` selects (by
+default every one the installed toolchain can build; the manifest records which
+and what compiled each).
+
 A build writes into a temporary folder, validates every FMU there, checks that
-each carries its binary (and, for a Python-source FMU, its runtime) and loads
+each carries its binaries (and, for a Python-source FMU, its runtime) and loads
 in a process of its own, and only then moves the files into place and writes
 the manifest, which records each file's hash: an interrupted build leaves the
 previous FMUs or none, never a mix. FMUs are reused only while the manifest
@@ -37,16 +41,19 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import warnings
 import zipfile
+from functools import partial
 from pathlib import Path
 
-from ..core.errors import BuildError, InputError
+from ..core.errors import BuildError, InputError, PlatformWarning
 from ..core.folders import removed_if_left_empty
 from ..core.scenario import Scenario
 from .archive import rewrite_archive
 from .bundle import PACKAGE, PACKAGE_ROOT, closure_files, digest, fmus_source_folder
 from .interface import CONFIG_FILE, INTERFACES, BuiltFmus, dimensions
-from .native import FMI_VERSIONS, PLATFORM_FOLDER, build_native_fmu, native_digest
+from .native import FMI_VERSIONS, build_native_fmu, native_digest
+from .platforms import Selection, binary_name, compile_platforms, host_platform, select_platforms
 
 SHIM_SOURCE = Path(__file__).resolve().parent / "fmi_shim.c"
 LOAD_CHECK = Path(__file__).resolve().parent / "loadcheck.py"
@@ -179,9 +186,10 @@ def validate(fmu: Path) -> list[str]:
     return list(validate_fmu(str(fmu)))
 
 
-def content_problems(fmu: Path, identifier: str, variant: str) -> list[str]:
-    """What an FMU lacks of what it needs to run here: its binary and, for a Python-source FMU, its runtime
-    (pythonfmu's binary and package, the slave module it names, the configuration)."""
+def content_problems(fmu: Path, identifier: str, variant: str, platforms: tuple = ()) -> list[str]:
+    """What an FMU lacks of what it needs to run here: its binary (a native FMU's: one per binaries folder of
+    ``platforms``, by default this machine's) and, for a Python-source FMU, its runtime (pythonfmu's binary and
+    package, the slave module it names, the configuration)."""
     try:
         with zipfile.ZipFile(fmu) as archive:
             names = set(archive.namelist())
@@ -189,14 +197,16 @@ def content_problems(fmu: Path, identifier: str, variant: str) -> list[str]:
                       if "resources/slavemodule.txt" in names else None)
     except (OSError, zipfile.BadZipFile) as error:
         return [f"{fmu.name} is not a readable FMU archive: {error}"]
-    binaries = f"binaries/{PLATFORM_FOLDER[3 if variant == 'native-fmi3' else 2]}"
-    needed = ["modelDescription.xml", f"{binaries}/{identifier}.so"]
+    needed = ["modelDescription.xml"]
     if variant.startswith("python"):
-        needed += ["resources/slavemodule.txt", "resources/pythonfmu/__init__.py", "resources/pythonfmu/fmi2slave.py",
+        needed += [f"binaries/linux64/{identifier}.so", "resources/slavemodule.txt", "resources/pythonfmu/__init__.py",
+                   "resources/pythonfmu/fmi2slave.py",
                    f"resources/{CONFIG_FILE}"] + ([f"resources/{module}.py"] if module else [])
         if variant == "python":
-            needed.append(f"{binaries}/{identifier}.pythonfmu.so")
+            needed.append(f"binaries/linux64/{identifier}.pythonfmu.so")
     else:
+        fmi = int(variant[-1])
+        needed += [binary_name(folder, identifier, fmi) for folder in platforms or (host_platform(fmi),)]
         needed.append("sources/model.c")
     return [f"{fmu.name} lacks {name}" for name in needed if name not in names]
 
@@ -243,6 +253,17 @@ def _check_owner(folder: Path, scenario: Scenario) -> None:
     if owner and scenario.source and owner != scenario.source:
         raise InputError("fmus", f"{folder} holds the FMUs of another scenario ({owner}); choose another folder, "
                                  f"or remove that one")
+
+
+def platform_selection(native: bool, fmi: int, platforms=None) -> Selection | None:
+    """The platforms of a native build (:func:`~fmu_hinf.fmu.platforms.select_platforms`); the Python-source FMUs
+    take none (None)."""
+    if native:
+        return select_platforms(fmi, platforms)
+    if platforms is not None:
+        raise InputError("platforms", "the Python-source FMUs carry this machine's binary (linux64) only; build "
+                                      "native FMUs for other platforms")
+    return None
 
 
 def _digest(role: str, config: dict, variant: str) -> str:
@@ -305,7 +326,7 @@ def _python_fmu(role: str, config: dict, digest: str, work: Path, plain: bool, l
 
 
 def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: int = 2, plain: bool = False,
-               link_python: bool = True, check: bool = True, progress=None) -> BuiltFmus:
+               link_python: bool = True, check: bool = True, progress=None, platforms=None) -> BuiltFmus:
     """Build the plant, reference, exogenous-source and controller FMUs of a scenario.
 
     Parameters
@@ -326,6 +347,12 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
         raise.
     progress : callable, optional
         Called with 1 after each of the four FMUs is built.
+    platforms : None, "all" or list of str
+        Native FMUs: the binaries folders to build (``linux64``, ``win64``, ``darwin64``, ``aarch64-linux``; for
+        FMI 3.0 ``x86_64-linux``, ``aarch64-linux``, ``x86_64-windows``, ``x86_64-darwin``, ``aarch64-darwin``).
+        None: every one the installed toolchain can build, with a :class:`~fmu_hinf.core.errors.PlatformWarning`
+        naming the others and why; ``"all"`` or a list: those, or a BuildError naming the ones that cannot be
+        built. This machine's platform is always built (the build loads each FMU here).
 
     Returns
     -------
@@ -337,6 +364,8 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
         When an FMU cannot be built, does not validate or does not load; the
         folder then holds what it held before (a folder the build created is
         removed again).
+    PlatformWarning
+        When the default platforms leave some out (``missing_platforms`` of the result says why).
 
     Examples
     --------
@@ -352,6 +381,11 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
     if folder.exists() and not folder.is_dir():
         raise InputError("fmus", f"{folder} is a file, not a folder")
     _check_owner(folder, scenario)
+    selection = platform_selection(native, fmi, platforms)
+    carried = selection.platforms if selection else ("linux64",)
+    if selection and selection.missing:
+        warnings.warn(PlatformWarning("the native FMUs carry no binary for " + "; ".join(
+            f"{name} ({reason})" for name, reason in selection.missing.items())), stacklevel=2)
     with removed_if_left_empty(folder):
         folder.mkdir(parents=True, exist_ok=True)
         configs = slave_configs(scenario)
@@ -361,10 +395,11 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
             built = {}
             for role, interface in INTERFACES.items():
                 if native:
-                    path = build_native_fmu(role, scenario, fmi, work, digests[role], configs[role]["description"])
+                    path = build_native_fmu(role, scenario, fmi, work, digests[role], configs[role]["description"],
+                                            binaries=partial(compile_platforms, selection=selection))
                 else:
                     path = _python_fmu(role, configs[role], digests[role], work, plain, link_python)
-                problems = content_problems(path, interface.model_identifier, variant)
+                problems = content_problems(path, interface.model_identifier, variant, carried)
                 if check:
                     problems += validate(path)
                 if problems:
@@ -383,45 +418,53 @@ def build_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: in
                 os.replace(staged, target)
                 paths[role] = target
         manifest = {"scenario": scenario.name, "source": scenario.source, "variant": variant, "checked": check,
+                    "platforms": selection.built_with() if selection else {name: "pythonfmu" for name in carried},
                     "fmus": {role: {"file": path.name, "digest": digests[role], "sha256": file_hash(path)}
                              for role, path in paths.items()}}
         staged = folder / f"{MANIFEST}.part"
         staged.write_text(json.dumps(manifest, indent=2), encoding="utf-8")
         os.replace(staged, folder / MANIFEST)
-    return BuiltFmus(scenario.name, folder, paths, variant)
+    return BuiltFmus(scenario.name, folder, paths, variant, carried, dict(selection.missing) if selection else {})
 
 
 def current_fmus(scenario: Scenario, folder, *, native: bool = False, fmi: int = 2,
-                 plain: bool = False) -> BuiltFmus | None:
+                 plain: bool = False, platforms=None) -> BuiltFmus | None:
     """The FMUs in ``folder`` when the manifest says they are this scenario's, of this variant, built from today's
-    sources and checked (they validated and loaded), and every file still has the hash the manifest recorded and
-    its binary and runtime; None otherwise."""
+    sources and checked (they validated and loaded), carry the ``platforms`` (as for `build_fmus`) compiled the way
+    this machine's toolchain compiles them, and every file still has the hash the manifest recorded and its
+    binaries and runtime; None otherwise."""
     variant = variant_name(native=native, fmi=fmi, plain=plain)
+    selection = platform_selection(native, fmi, platforms)
     folder = Path(folder)
     try:
         manifest = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
         entries = {role: manifest["fmus"][role] for role in INTERFACES}
+        carried = tuple(manifest.get("platforms") or ("linux64",))
         if manifest.get("variant") != variant or manifest.get("checked") is not True:
             return None
-    except (OSError, ValueError, KeyError, TypeError):
+        if selection and any(manifest["platforms"].get(name) != how for name, how in selection.built_with().items()):
+            return None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
     configs = slave_configs(scenario)
     for role, entry in entries.items():
         path = folder / entry.get("file", "")
         if (entry.get("digest") != _digest(role, configs[role], variant) or not path.is_file()
                 or entry.get("sha256") != file_hash(path)
-                or content_problems(path, INTERFACES[role].model_identifier, variant)):
+                or content_problems(path, INTERFACES[role].model_identifier, variant, carried)):
             return None
-    return BuiltFmus(scenario.name, folder, {role: folder / entry["file"] for role, entry in entries.items()}, variant)
+    missing = {name: reason for name, reason in selection.missing.items() if name not in carried} if selection else {}
+    return BuiltFmus(scenario.name, folder, {role: folder / entry["file"] for role, entry in entries.items()}, variant,
+                     carried, missing)
 
 
 def ensure_fmus(scenario: Scenario, folder=None, *, native: bool = False, fmi: int = 2,
-                plain: bool = False, progress=None) -> BuiltFmus:
+                plain: bool = False, progress=None, platforms=None) -> BuiltFmus:
     """The scenario's FMUs in ``folder``: reused when they are current (`current_fmus`), else built (``progress``
-    as for `build_fmus`)."""
+    and ``platforms`` as for `build_fmus`)."""
     variant = variant_name(native=native, fmi=fmi, plain=plain)
     folder = Path(folder) if folder is not None else default_folder(scenario, variant)
-    current = current_fmus(scenario, folder, native=native, fmi=fmi, plain=plain)
+    current = current_fmus(scenario, folder, native=native, fmi=fmi, plain=plain, platforms=platforms)
     if current is not None:
         return current
-    return build_fmus(scenario, folder, native=native, fmi=fmi, plain=plain, progress=progress)
+    return build_fmus(scenario, folder, native=native, fmi=fmi, plain=plain, progress=progress, platforms=platforms)

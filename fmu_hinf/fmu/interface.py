@@ -514,12 +514,18 @@ class BuiltFmus:
         Role → path of the ``.fmu``.
     variant : str
         ``python`` (Python-source FMUs with the status shim), ``python-plain``, ``native-fmi2`` or ``native-fmi3``.
+    platforms : tuple
+        The binaries folders every FMU carries (``linux64``, ``win64`` …; empty: not recorded).
+    missing_platforms : dict
+        Native FMUs: folder → why the build left that platform out (the toolchain cannot build it).
     """
 
     scenario: str
     folder: Path
     paths: dict
     variant: str = "python"
+    platforms: tuple = ()
+    missing_platforms: dict = field(default_factory=dict)
 
     @property
     def fmi_version(self) -> int:

@@ -6,6 +6,7 @@ Example 2's native FMUs (FMI 2.0 and 3.0) with the sanitizers, runs every orderi
 memory error or undefined behaviour is reported on stderr by the sanitizers themselves.
 """
 
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -20,6 +21,7 @@ from fmu_hinf.cosim.master import Master, run_cosimulation  # noqa: E402
 from fmu_hinf.cosim.unit import Unit  # noqa: E402
 from fmu_hinf.fmu import native  # noqa: E402
 from fmu_hinf.fmu.build import build_fmus  # noqa: E402
+from fmu_hinf.fmu.platforms import host_platform  # noqa: E402
 
 SANITIZERS = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined", "-g")
 
@@ -27,10 +29,13 @@ SANITIZERS = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-s
 def main(folder: Path) -> None:
     warnings.filterwarnings("ignore")
     native.COMPILER_FLAGS = native.COMPILER_FLAGS + SANITIZERS
+    # the sanitizer runtimes preloaded are cc's: the FMUs are compiled by cc, for this machine alone
+    os.environ["FMU_HINF_ZIG"] = ""
     for name in ("example1", "example2"):
         scenario = load_scenario(name)
         for fmi in (2, 3):
-            fmus = build_fmus(scenario, folder / f"{name}-{fmi}", native=True, fmi=fmi, check=False)
+            fmus = build_fmus(scenario, folder / f"{name}-{fmi}", native=True, fmi=fmi, check=False,
+                              platforms=[host_platform(fmi)])
             for ordering in ("gauss-seidel", "jacobi"):
                 run_cosimulation(scenario, fmus, ordering=ordering, exogenous="fmu", fork=True)
             with Master(scenario, fmus, exogenous="fmu") as master:
