@@ -18,7 +18,7 @@ import numpy as np
 
 from ..core import interrupts
 from ..core.folders import removed_if_left_empty
-from ..core.errors import EstimationWarning, FmuHinfError, InputError, SamplingWarning
+from ..core.errors import EstimationWarning, FmuHinfError, InputError, PlatformWarning, SamplingWarning
 from ..core.jsonsafe import json_safe
 from ..core.options import ESTIMATOR, METHOD, SCHEME, THEOREM3
 from ..core.threads import single_threaded
@@ -56,14 +56,34 @@ def _scenario(args):
     return scenario
 
 
+def _platforms(args):
+    """--platforms as build_fmus takes it: None (every platform the toolchain builds), "all" or a list; a command
+    without the option (run, sweep) runs the FMUs here, so its native FMUs carry this machine's platform alone."""
+    from ..fmu.platforms import host_platform
+    if not args.native:
+        if getattr(args, "platforms", None) is not None:
+            raise InputError("platforms", "--platforms applies to native FMUs (--native)")
+        return None
+    if not hasattr(args, "platforms"):
+        return [host_platform(args.fmi)]
+    if args.platforms in (None, "all"):
+        return args.platforms
+    return [name.strip() for name in args.platforms.split(",") if name.strip()]
+
+
+def _not_built(built) -> list[str]:
+    return [f"{name}: not built, {reason}" for name, reason in built.missing_platforms.items()]
+
+
 def _fmus(scenario, folder, args, *, quiet: bool = False):
     """The scenario's FMUs of the variant the options ask for: reused when current, else built with progress."""
     from ..fmu.build import current_fmus, default_folder, ensure_fmus, variant_name
     folder = folder or default_folder(scenario, variant_name(native=args.native, fmi=args.fmi))
-    if current_fmus(scenario, folder, native=args.native, fmi=args.fmi) is not None:
-        return ensure_fmus(scenario, folder, native=args.native, fmi=args.fmi)
+    options = dict(native=args.native, fmi=args.fmi, platforms=_platforms(args))
+    if current_fmus(scenario, folder, **options) is not None:
+        return ensure_fmus(scenario, folder, **options)
     with progress(4, "building the FMUs", "FMU", quiet=quiet) as advance:
-        return ensure_fmus(scenario, folder, native=args.native, fmi=args.fmi, progress=advance)
+        return ensure_fmus(scenario, folder, progress=advance, **options)
 
 
 def _note(quiet: bool):
@@ -147,11 +167,17 @@ def _build(args) -> int:
     from ..fmu.build import build_fmus
 
     scenario = _scenario(args)
+    platforms = _platforms(args)
     with progress(4, "building the FMUs", "FMU") as advance:
         built = build_fmus(scenario, args.output, native=args.native, fmi=args.fmi, plain=args.plain,
-                           progress=advance)
+                           progress=advance, platforms=platforms)
     for role, path in built.paths.items():  # the build refuses an FMU that does not validate or load
         print(f"{path}  ({role}; validate_fmu: no problems; loads and instantiates)")
+    if args.native:
+        from ..fmu.platforms import select_platforms
+        print("platforms:")
+        for line in select_platforms(args.fmi, platforms).lines():
+            print(f"  {line}")
     return 0
 
 
@@ -226,8 +252,11 @@ def _export_ssp(args) -> int:
         connect[ours.strip()] = theirs.strip()
     with removed_if_left_empty(Path(args.output).parent):
         target = ssp_target(args.output)  # before the work
-        path = export_ssp(scenario, target, _fmus(scenario, args.fmus, args), plant=args.plant, connect=connect)
+        fmus = _fmus(scenario, args.fmus, args)
+        path = export_ssp(scenario, target, fmus, plant=args.plant, connect=connect)
     print(path)
+    for line in _not_built(fmus):
+        print(f"fmu-hinf: note: {line}", file=sys.stderr)
     return 0
 
 
@@ -316,6 +345,14 @@ def _add_variant_options(parser: argparse.ArgumentParser, fmi_help: str = "FMI v
     parser.add_argument("--fmi", type=int, choices=(2, 3), default=2, help=fmi_help)
 
 
+def _add_platform_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--platforms", metavar="LIST|all",
+                        help="native FMUs: the binaries to build, comma-separated (FMI 2.0: linux64, win64, darwin64, "
+                             "aarch64-linux; FMI 3.0: x86_64-linux, aarch64-linux, x86_64-windows, x86_64-darwin, "
+                             "aarch64-darwin), or all; default: every platform the installed toolchain builds "
+                             "(all with the cross toolchain: pip install 'fmu-hinf[cross]'), the others named")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
 
@@ -355,6 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_variant_options(build)
     build.add_argument("--plain", action="store_true",
                        help="pythonfmu's binary alone: no status shim, no libpython promotion for C hosts")
+    _add_platform_option(build)
     build.set_defaults(handler=_build)
 
     ssp = commands.add_parser("export-ssp", help="the scenario's four FMUs as one SSP 1.0 package")
@@ -364,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     ssp.add_argument("--fmus", help="where the FMUs are built or reused (default: as for build)")
     _add_variant_options(ssp, "FMI version of the FMUs: 2 (SSP 1.0 connects FMI 2.0 units, so an SSP carries "
                               "FMI 2.0 FMUs; load FMI 3.0 ones into your tool one by one)")
+    _add_platform_option(ssp)
     ssp.add_argument("--plant", help="your own FMI 2.0 plant FMU, driven by the controller in place of the "
                                      "scenario's StochasticPlant")
     ssp.add_argument("--connect", action="append", metavar="CONNECTOR=NAME",
@@ -432,6 +471,7 @@ def main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("always", EstimationWarning)
             warnings.simplefilter("always", SamplingWarning)
+            warnings.simplefilter("ignore", PlatformWarning)  # build and export-ssp say which platforms and why
             return single_threaded(args.handler)(args)
     except InputError as exc:
         print(f"fmu-hinf: error: {exc}", file=sys.stderr)
