@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import zipfile
+from datetime import datetime, timezone
 from pathlib import Path
 
 FILE_MODE = 0o644
@@ -25,6 +26,22 @@ FILE_MODE = 0o644
 
 FIXED_DATE = (2020, 1, 1, 0, 0, 0)
 """The date of every entry an archive of ours writes anew: the same inputs give the same bytes."""
+
+
+def generation_time() -> str:
+    """When an FMU is generated, as its model description says (``generationDateAndTime``): SOURCE_DATE_EPOCH when it
+    is set (the reproducible-builds convention, so that the same sources give the same FMU byte for byte), else now.
+
+    Examples
+    --------
+    >>> os.environ["SOURCE_DATE_EPOCH"] = "1577836800"
+    >>> generation_time()
+    '2020-01-01T00:00:00Z'
+    >>> del os.environ["SOURCE_DATE_EPOCH"]
+    """
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    moment = datetime.fromtimestamp(int(epoch), timezone.utc) if epoch else datetime.now(timezone.utc)
+    return moment.strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def archive_entry(name: str, date_time=FIXED_DATE) -> zipfile.ZipInfo:

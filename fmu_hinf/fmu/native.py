@@ -25,7 +25,6 @@ import tempfile
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -34,7 +33,7 @@ import numpy as np
 from ..core import messages, settings
 from ..core.errors import BuildError, InputError
 from ..core.options import CHOICES
-from .archive import write_archive
+from .archive import generation_time, write_archive
 from .bundle import digest, fmus_source_folder
 from .interface import INTERFACES, Interface, Variable, dimensions, element_names, unit_definitions
 
@@ -293,7 +292,7 @@ def model_description(interface: Interface, scenario, slots: list[Slot], starts:
     units = interface.element_units(scenario) if fmi == 2 else interface.units(scenario)
     common = {"modelName": interface.model_identifier, "description": description,
               "generationTool": "fmu-hinf (native)",
-              "generationDateAndTime": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+              "generationDateAndTime": generation_time(),
               "variableNamingConvention": "structured"}
     if fmi == 2:
         root = ET.Element("fmiModelDescription", fmiVersion="2.0", guid=token, numberOfEventIndicators="0", **common)
