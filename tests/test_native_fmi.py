@@ -18,6 +18,7 @@ from fmu_hinf.core.errors import CosimulationError
 from fmu_hinf.cosim.unit import Unit
 from fmu_hinf.fmu import native
 from fmu_hinf.fmu.build import build_fmus
+from fmu_hinf.fmu.platforms import host_platform
 
 pytestmark = pytest.mark.slow
 
@@ -29,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def units(tmp_path_factory):
     """Example 1's native FMUs: {fmi: BuiltFmus}, and its Python-source FMUs as {"python": BuiltFmus}."""
     scenario = load_scenario("example1")
-    built = {fmi: build_fmus(scenario, tmp_path_factory.mktemp(f"native-fmi{fmi}"), native=True, fmi=fmi, check=False)
+    built = {fmi: build_fmus(scenario, tmp_path_factory.mktemp(f"native-fmi{fmi}"), native=True, fmi=fmi, check=False,
+                             platforms=[host_platform(fmi)])  # what runs here; test_platforms builds the others
              for fmi in native.FMI_VERSIONS}
     return {**built, "python": build_fmus(scenario, tmp_path_factory.mktemp("python"), check=False)}
 

@@ -402,10 +402,11 @@ def _signals(numerics, scenarios):
     import json
     from fmu_hinf.cosim.unit import Unit
     from fmu_hinf.fmu.build import build_fmus
+    from fmu_hinf.fmu.platforms import host_platform
     import tempfile
     scenario = scenarios["example2"]
     with tempfile.TemporaryDirectory() as folder:
-        fmus = build_fmus(scenario, folder, native=True, check=False)
+        fmus = build_fmus(scenario, folder, native=True, check=False, platforms=[host_platform(2)])  # what runs here
         times = scenario.grid()[:60]
         with Unit(fmus["exogenous"], "signals") as unit:
             unit.initialize(float(times[0]))
