@@ -1,6 +1,12 @@
 """Shared fixtures: the built-in scenarios, their augmented systems and designs, and built FMUs."""
 
+import os
 import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
 import warnings
 import zipfile
 from pathlib import Path
@@ -107,3 +113,34 @@ def assert_same_statistics(run, reference):
     rounding = 1e-14 * np.outer(np.abs(reference.path_mean), np.abs(reference.path_mean))
     assert np.all(np.abs(run.path_covariance - reference.path_covariance) <= 1e-11 * spread + rounding)
     assert np.allclose(run.second, reference.second, rtol=1e-12, atol=1e-14)
+
+
+PREPARE_PLATFORMS = Path(__file__).parent / "native" / "prepare_platforms.py"
+PLATFORM_BUILD = pytest.StashKey[dict]()
+
+
+def start_platform_build(config) -> dict:
+    """Start tests/native/prepare_platforms.py in the background, once a session: {"process", "folder"}."""
+    if PLATFORM_BUILD not in config.stash:
+        folder = Path(tempfile.mkdtemp(prefix="fmu_hinf_platforms_"))
+        with open(folder / "log", "w") as log:
+            process = subprocess.Popen([sys.executable, str(PREPARE_PLATFORMS), str(folder)], stdout=log,
+                                       stderr=subprocess.STDOUT, start_new_session=True)
+        config.stash[PLATFORM_BUILD] = {"process": process, "folder": folder}
+    return config.stash[PLATFORM_BUILD]
+
+
+def pytest_collection_finish(session):
+    # the platform tests' builds start now, beside the tests before them: on a fresh machine zig first builds each
+    # target's C libraries, minutes that the other tests, which leave the second core idle, cover
+    if any(item.path.name == "test_platforms.py" and item.get_closest_marker("slow") for item in session.items):
+        start_platform_build(session.config)
+
+
+def pytest_sessionfinish(session):
+    build = session.config.stash.get(PLATFORM_BUILD, None)
+    if build is not None:
+        if build["process"].poll() is None:  # an interrupted or partial session: stop what it started
+            os.killpg(build["process"].pid, signal.SIGTERM)
+            build["process"].wait()
+        shutil.rmtree(build["folder"], ignore_errors=True)

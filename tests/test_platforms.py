@@ -9,6 +9,7 @@ their Mach-O headers, exports and imports are checked. A missing toolchain or em
 it, naming it.
 """
 
+import json
 import os
 import shutil
 import subprocess
@@ -21,20 +22,19 @@ import pytest
 from fmpy import read_model_description, supported_platforms
 
 from binary_formats import fmi_functions, read_library
+from conftest import start_platform_build
 from fmu_hinf.core.errors import BuildError, InputError
 from fmu_hinf.cosim.master import run_cosimulation
 from fmu_hinf.cosim.wiring import element_links
 from fmu_hinf.fmu.archive import FILE_MODE, FIXED_DATE
-from fmu_hinf.fmu.build import build_fmus, validate
+from fmu_hinf.fmu.build import current_fmus, validate
 from fmu_hinf.fmu.interface import INTERFACES, base_name
 from fmu_hinf.fmu.native import fmi_headers_folder
-from fmu_hinf.fmu.platforms import (PLATFORMS, binary_name, host_platform, select_platforms, zig_environment,
-                                    zig_toolchain)
+from fmu_hinf.fmu.platforms import PLATFORMS, binary_name, host_platform, select_platforms, zig_toolchain
 from test_native_fmus import relative
 
 LOOPS = ("example1", "example3")
 ROLES = tuple(INTERFACES)
-HOST = Path(__file__).parent / "native" / "fmi_host.c"
 CLI = [sys.executable, "-m", "fmu_hinf"]
 EMULATED = {"x86_64-windows": {2: "win64", 3: "x86_64-windows"},
             "aarch64-linux": {2: "aarch64-linux", 3: "aarch64-linux"}}
@@ -42,9 +42,9 @@ EMULATED = {"x86_64-windows": {2: "win64", 3: "x86_64-windows"},
 SAME_BITS = {
     # aarch64 glibc's libm gives x86_64's results, and -ffp-contract=off keeps the arithmetic the same
     "aarch64-linux": {"x", "xr", "u", "v1", "v2", "v3", "dW", "stage"},
-    # the Windows C runtime's sin differs from glibc's in the last bits: the sine disturbances v1 and v3 of
-    # Examples 1 and 3, and what they drive (the plant, the control, the reference after tN), agree to 1e-12
-    # relative; the noise, the square wave v2 and the stages are the same bits
+    # the DLLs' sin (zig's MinGW math, compiled in) differs from glibc's in the last bits: the sine disturbances v1
+    # and v3 of Examples 1 and 3, and what they drive (the plant, the control, the reference after tN), agree to
+    # 1e-12 relative; the noise, the square wave v2 and the stages are the same bits
     "x86_64-windows": {"dW", "v2", "stage"},
 }
 ROUNDING = 1e-12
@@ -56,12 +56,27 @@ WINDOWS_SYSTEM = {"KERNEL32.dll"}
 
 
 @pytest.fixture(scope="session")
-def built_platforms(tmp_path_factory, scenarios):
-    """Example 1's and Example 3's native FMUs, FMI 2.0 and 3.0, with every platform's binary:
-    {(name, fmi): BuiltFmus}."""
-    return {(name, fmi): build_fmus(scenarios[name], tmp_path_factory.mktemp(f"{name}-all-fmi{fmi}"), native=True,
-                                    fmi=fmi, check=False, platforms="all")
-            for name in LOOPS for fmi in (2, 3)}
+def prepared(request) -> dict:
+    """What tests/native/prepare_platforms.py built (started at collection, see conftest.py), once it is done."""
+    build = start_platform_build(request.config)
+    build["process"].wait(timeout=3600)
+    log = (build["folder"] / "log").read_text(encoding="utf-8", errors="replace")
+    if build["process"].returncode != 0:
+        pytest.fail(f"building every platform failed: {log[-4000:]}")
+    return json.loads((build["folder"] / "prepared.json").read_text(encoding="utf-8"))
+
+
+@pytest.fixture(scope="session")
+def built_platforms(prepared, scenarios):
+    """Example 1's and Example 3's native FMUs, FMI 2.0 and 3.0, with every platform's binary, built by
+    ``fmu-hinf build`` (so validated and loaded) and dated by SOURCE_DATE_EPOCH: {(name, fmi): BuiltFmus}."""
+    built = {}
+    for name in LOOPS:
+        for fmi in (2, 3):
+            built[name, fmi] = current_fmus(scenarios[name], prepared["fmus"][f"{name}-fmi{fmi}"], native=True, fmi=fmi,
+                                            platforms="all")
+            assert built[name, fmi] is not None, f"{name} FMI {fmi}: not the FMUs of today's sources"
+    return built
 
 
 @pytest.fixture(scope="session")
@@ -131,7 +146,7 @@ def test_without_zig_linux64_builds_with_cc_and_the_build_names_what_it_left_out
     result = subprocess.run(CLI + ["build", "example1", "--native", "-o", str(tmp_path)], capture_output=True,
                             text=True, env=environment, timeout=600)
     assert result.returncode == 0, result.stderr
-    assert "linux64: cc (" in result.stdout and "win64: not built, needs zig" in result.stdout, result.stdout
+    assert "linux64: cc, " in result.stdout and "win64: not built, needs zig" in result.stdout, result.stdout
     with zipfile.ZipFile(tmp_path / "HybridHinfController.fmu") as archive:
         assert [name for name in archive.namelist() if name.startswith("binaries/")] == [
             "binaries/linux64/HybridHinfController.so"]
@@ -196,30 +211,20 @@ def test_the_windows_binaries_are_dlls_exporting_fmi_and_needing_the_system_alon
 
 
 # -- reproducible --------------------------------------------------------------------------------------------------
-def _members(path: Path) -> dict:
-    with zipfile.ZipFile(path) as archive:
-        return {name: archive.read(name) for name in archive.namelist()}
-
-
 @pytest.mark.slow
-def test_two_builds_give_the_same_binaries_and_with_a_source_date_the_same_fmus(built_platforms, tmp_path):
-    # no binary cache: each build compiles every target, in a process and a temporary folder of its own
-    environment = dict(os.environ, FMU_HINF_BINARY_CACHE="", SOURCE_DATE_EPOCH="1577836800")
-    for fmi, runs in ((2, ("first", "second")), (3, ("first",))):
-        for run in runs:
-            result = subprocess.run(CLI + ["build", "example1", "--native", "--fmi", str(fmi), "--platforms", "all",
-                                           "-o", str(tmp_path / f"{run}-{fmi}")],
-                                    capture_output=True, text=True, env=environment, timeout=900)
-            assert result.returncode == 0, result.stderr
+def test_a_second_build_gives_the_same_binaries_and_with_the_same_source_date_the_same_fmus(built_platforms,
+                                                                                          prepared):
+    # the second build: a process and a temporary folder of its own, no binary cache, so every target compiled
+    # again, at another time (tests/native/prepare_platforms.py)
+    for fmi in (2, 3):
         for role, path in built_platforms["example1", fmi].paths.items():
-            ours = _members(tmp_path / f"first-{fmi}" / path.name)
-            binaries = {name: data for name, data in _members(path).items() if name.startswith("binaries/")}
-            assert len(binaries) == len(PLATFORMS[fmi])
-            # the session's build (in this process, maybe from the binary cache) has the same bytes
-            assert all(ours[name] == data for name, data in binaries.items()), role
-            if len(runs) == 2:  # the whole FMU, when SOURCE_DATE_EPOCH gives the generation date
-                assert (tmp_path / f"second-{fmi}" / path.name).read_bytes() == (
-                    tmp_path / f"first-{fmi}" / path.name).read_bytes(), role
+            second = Path(prepared["second"][str(fmi)]) / path.name
+            with zipfile.ZipFile(path) as first, zipfile.ZipFile(second) as again:
+                names = first.namelist()
+                assert again.namelist() == names
+                assert sum(name.startswith("binaries/") for name in names) == len(PLATFORMS[fmi])
+                assert [name for name in names if first.read(name) != again.read(name)] == [], (role, fmi)
+            assert second.read_bytes() == path.read_bytes(), (role, fmi)
 
 
 @pytest.mark.slow
@@ -242,26 +247,10 @@ def test_the_ssp_export_ssp_writes_carries_every_platform_and_its_entries_are_re
 
 
 # -- run where they can be run -------------------------------------------------------------------------------------
-HOST_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wno-strict-prototypes")
-
-
 @pytest.fixture(scope="session")
-def hosts(tmp_path_factory):
-    """fmi_host.c compiled by zig for Linux, Windows and ARM64 Linux: {target: path}."""
-    zig, reason = zig_toolchain()
-    if zig is None:
-        pytest.fail(f"the FMI host cannot be compiled for Windows and ARM64 Linux: {reason}")
-    folder = tmp_path_factory.mktemp("hosts")
-    built = {}
-    for target in ("x86_64-linux", *EMULATED):
-        output = folder / ("fmi_host.exe" if target.endswith("windows") else f"fmi_host-{target}")
-        command = [*zig.compiler(target), *HOST_FLAGS, f"-I{fmi_headers_folder()}", str(HOST), "-o", str(output)]
-        command += [] if target.endswith("windows") else ["-ldl"]  # dlopen is in libdl before glibc 2.34
-        result = subprocess.run(command, capture_output=True, text=True, timeout=900,
-                                env=zig_environment(folder / f"zig-cache-{target}"))
-        assert result.returncode == 0, result.stderr
-        built[target] = output
-    return built
+def hosts(prepared) -> dict:
+    """tests/native/fmi_host.c compiled by zig for Linux, Windows and ARM64 Linux: {target: path}."""
+    return {target: Path(path) for target, path in prepared["hosts"].items()}
 
 
 def _wine() -> str | None:

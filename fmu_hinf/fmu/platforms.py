@@ -178,7 +178,7 @@ def cc_toolchain() -> tuple[Toolchain | None, str]:
     version = _first_line("cc", "--version")
     if version is None:
         return None, "needs a C compiler, and there is no cc"
-    return Toolchain(f"cc ({version})", ("cc",), cross=False), ""
+    return Toolchain(f"cc, {version}", ("cc",), cross=False), ""
 
 
 @dataclass(frozen=True)
@@ -203,7 +203,7 @@ class Selection:
             chain = self.toolchains[targets[0]]
             baseline = " and ".join(TARGETS[target].baseline for target in targets)
             if not chain.cross:  # the machine's cc links against this machine's C library, not the baseline
-                baseline = f"{' '.join(platform.libc_ver()) or 'this machine'} or later (built with cc)"
+                baseline = f"{' '.join(platform.libc_ver()).strip() or 'this machine'} or later"
             lines.append(f"{folder}: {chain.name}, loads on {baseline}")
         lines += [f"{folder}: not built, {reason}" for folder, reason in self.missing.items()]
         return lines
