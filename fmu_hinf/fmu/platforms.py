@@ -161,9 +161,13 @@ def zig_toolchain() -> tuple[Toolchain | None, str]:
     """zig, and why not when it is missing: the ``ziglang`` wheel, or ``FMU_HINF_ZIG``'s executable."""
     configured = os.environ.get(ZIG_VARIABLE)
     if configured is None:
-        if importlib.util.find_spec("ziglang") is None:
+        spec = importlib.util.find_spec("ziglang")
+        if spec is None:
             return None, f"needs zig, the cross toolchain: {CROSS_HINT}"
-        command = (sys.executable, "-m", "ziglang")
+        # the wheel's executable itself: `python -m ziglang` would start a Python for every one of a build's
+        # hundred-odd compiles (a fifth of a second each)
+        executable = Path(spec.origin).parent / ("zig.exe" if os.name == "nt" else "zig")
+        command = (str(executable),) if executable.is_file() else (sys.executable, "-m", "ziglang")
     elif not configured:
         return None, f"needs zig, the cross toolchain, which {ZIG_VARIABLE}='' switches off"
     else:
