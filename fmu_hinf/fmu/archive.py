@@ -28,18 +28,16 @@ FIXED_DATE = (2020, 1, 1, 0, 0, 0)
 """The date of every entry an archive of ours writes anew: the same inputs give the same bytes."""
 
 
-def generation_time() -> str:
+def generation_time(environment=os.environ) -> str:
     """When an FMU is generated, as its model description says (``generationDateAndTime``): SOURCE_DATE_EPOCH when it
     is set (the reproducible-builds convention, so that the same sources give the same FMU byte for byte), else now.
 
     Examples
     --------
-    >>> os.environ["SOURCE_DATE_EPOCH"] = "1577836800"
-    >>> generation_time()
+    >>> generation_time({"SOURCE_DATE_EPOCH": "1577836800"})
     '2020-01-01T00:00:00Z'
-    >>> del os.environ["SOURCE_DATE_EPOCH"]
     """
-    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    epoch = environment.get("SOURCE_DATE_EPOCH")
     moment = datetime.fromtimestamp(int(epoch), timezone.utc) if epoch else datetime.now(timezone.utc)
     return moment.strftime("%Y-%m-%dT%H:%M:%SZ")
 
