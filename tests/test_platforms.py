@@ -80,19 +80,29 @@ def built_platforms(prepared, scenarios):
 
 
 @pytest.fixture(scope="session")
-def binaries(built_platforms, tmp_path_factory):
-    """Each binary of every platform, extracted, by file extension: {".so": [(fmi, folder, identifier, path)], …}."""
-    root = tmp_path_factory.mktemp("binaries")
+def extracted(built_platforms, tmp_path_factory):
+    """Every FMU of the loops unzipped: {(name, fmi): {role: folder}}."""
+    root = tmp_path_factory.mktemp("unzipped")
+    folders = {}
+    for (name, fmi), fmus in built_platforms.items():
+        folders[name, fmi] = {}
+        for role, path in fmus.paths.items():
+            with zipfile.ZipFile(path) as archive:
+                archive.extractall(root / f"{name}-{fmi}" / role)
+            folders[name, fmi][role] = root / f"{name}-{fmi}" / role
+    return folders
+
+
+@pytest.fixture(scope="session")
+def binaries(built_platforms, extracted):
+    """Each binary of every platform, by file extension: {".so": [(fmi, folder, identifier, path)], …}."""
     found = {}
     for (name, fmi), fmus in built_platforms.items():
-        for role, path in fmus.paths.items():
+        for role in fmus.paths:
             identifier = INTERFACES[role].model_identifier
-            with zipfile.ZipFile(path) as archive:
-                for folder in PLATFORMS[fmi]:
-                    member = binary_name(folder, identifier, fmi)
-                    archive.extract(member, root / f"{name}-{fmi}")
-                    found.setdefault(Path(member).suffix, []).append(
-                        (fmi, folder, identifier, root / f"{name}-{fmi}" / member))
+            for folder in PLATFORMS[fmi]:
+                path = extracted[name, fmi][role] / binary_name(folder, identifier, fmi)
+                found.setdefault(path.suffix, []).append((fmi, folder, identifier, path))
     return found
 
 
@@ -357,20 +367,6 @@ def run_loop(plan: str, columns: dict, host: Path, runner, folder: Path) -> dict
         values = rows[:, slots] if signal in ("x", "xr") else rows[:-1, slots]
         signals[signal] = values[:, 0] if signal in ("dW", "stage") else values  # one number per step
     return signals
-
-
-@pytest.fixture(scope="session")
-def extracted(built_platforms, tmp_path_factory):
-    """Every FMU of the loops unzipped: {(name, fmi): {role: folder}}."""
-    root = tmp_path_factory.mktemp("unzipped")
-    folders = {}
-    for (name, fmi), fmus in built_platforms.items():
-        folders[name, fmi] = {}
-        for role, path in fmus.paths.items():
-            with zipfile.ZipFile(path) as archive:
-                archive.extractall(root / f"{name}-{fmi}" / role)
-            folders[name, fmi][role] = root / f"{name}-{fmi}" / role
-    return folders
 
 
 @pytest.fixture(scope="session")
