@@ -7,6 +7,7 @@ forbids, then the designs of all three examples and of a 15-state plant (its aug
 dense limit); any memory error or undefined behaviour is reported on stderr by the sanitizers themselves.
 """
 
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -22,6 +23,7 @@ from fmu_hinf.cosim.master import Master, run_cosimulation  # noqa: E402
 from fmu_hinf.cosim.unit import Unit  # noqa: E402
 from fmu_hinf.fmu import native  # noqa: E402
 from fmu_hinf.fmu.build import build_fmus  # noqa: E402
+from fmu_hinf.fmu.platforms import host_platform  # noqa: E402
 
 SANITIZERS = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined", "-g")
 
@@ -29,6 +31,8 @@ SANITIZERS = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-s
 def main(folder: Path) -> None:
     warnings.filterwarnings("ignore")
     native.COMPILER_FLAGS = native.COMPILER_FLAGS + SANITIZERS
+    # the sanitizer runtimes preloaded are cc's: the FMUs are compiled by cc, for this machine alone
+    os.environ["FMU_HINF_ZIG"] = ""
     # example4 with --adapt: the reference's change, the detector, a re-design and the blend, in the fork's states
     # (through FMI 2.0 and a Jacobi master only: the model is the same behind either API and in either ordering, and
     # the two others cover them)
@@ -38,7 +42,8 @@ def main(folder: Path) -> None:
                                           (load_scenario("example4").replace(adapt=True), (2,), ("jacobi",))):
         name = scenario.name
         for fmi in versions:
-            fmus = build_fmus(scenario, folder / f"{name}-{fmi}", native=True, fmi=fmi, check=False)
+            fmus = build_fmus(scenario, folder / f"{name}-{fmi}", native=True, fmi=fmi, check=False,
+                              platforms=[host_platform(fmi)])
             for ordering in orderings:
                 run_cosimulation(scenario, fmus, ordering=ordering, exogenous="fmu", fork=True)
             with Master(scenario, fmus, exogenous="fmu") as master:
