@@ -1,8 +1,6 @@
 """ReferenceTrajectory: dxr/dt = Ar xr + B3 v3, stepped exactly; optionally replays the observed samples and
 switches to new dynamics (and states) at the scenario's change times."""
 
-import numpy as np
-
 from fmu_hinf.core.messages import CHANGE_ORDER
 from fmu_hinf.dynamics.sde import ReferenceSchedule
 from fmu_hinf.fmu.interface import REFERENCE
