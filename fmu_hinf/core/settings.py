@@ -39,6 +39,10 @@ class NumericalSettings:
     design_margin: float = _setting(1e-6, "design margin: designs satisfy H(P) = -margin |Q| I, a strict certificate")
     negative_axis_rtol: float = _setting(1e-10, "an eigenvalue this close (relative) to the closed negative real axis "
                                                 "is on it")
+    logm_square_roots: int = _setting(60, "native: square roots the matrix logarithm takes at most to bring its "
+                                          "argument near I")
+    logm_series_terms: int = _setting(100, "native: terms of the matrix logarithm's atanh series at most")
+    square_root_iterations: int = _setting(100, "native: Denman-Beavers iterations allowed to one matrix square root")
     # -- generalised Lyapunov equations ----------------------------------------------------------
     kronecker_limit: int = _setting(12, "largest size solved by one dense Kronecker solve")
     max_sweeps: int = _setting(40, "fixed-point sweeps allowed before the Krylov solver takes over")
@@ -53,11 +57,30 @@ class NumericalSettings:
     min_rho_rtol: float = _setting(1e-7, "relative width at which the bisection for the smallest rho stops")
     min_rho_start: float = _setting(1e-3, "the bisection for the smallest rho starts no lower than this")
     min_rho_floor: float = _setting(1e-12, "relative to its start, the smallest rho the bisection looks for")
+    feasible_doublings: int = _setting(60, "doublings of the starting rho tried before the bisection for the smallest "
+                                           "rho gives up finding a feasible one")
+    lq_iterations: int = _setting(500, "iterations allowed to the disturbance-free (rho = infinity) solution that "
+                                       "starts Newton's method")
+    lq_discount_doublings: int = _setting(200, "native: doublings of the discount that make K = 0 stabilise, before "
+                                               "the disturbance-free solution's homotopy gives up")
+    lq_homotopy_steps: int = _setting(400, "native: lowerings of the discount the disturbance-free solution's "
+                                           "homotopy takes at most")
+    lq_discount_floor: float = _setting(1e-3, "native: a discount below this is lowered straight to 0")
+    lq_discount_rtol: float = _setting(1e-12, "native: the homotopy gives up (not stabilisable) when a discount "
+                                              "cannot be lowered by this much (relative)")
     covariance_kronecker_limit: int = _setting(32, "largest size of a dense Kronecker solve for the boundary "
                                                    "covariance")
     fold_limit: int = _setting(24, "largest size for which Newton's method runs on the fold")
     fold_steps: int = _setting(30, "Newton steps allowed on the fold")
     fold_start_rtol: float = _setting(1e-3, "relative width of the bracket that starts Newton's method on the fold")
+    fold_newton_gamma_rtol: float = _setting(1e-14, "Newton's method on the fold (dense route) stops at a step in "
+                                                    "rho^2 this small relative to rho^2 (and one in P within "
+                                                    "fold_newton_rtol)")
+    fold_newton_rtol: float = _setting(1e-12, "Newton's method on the fold (dense route): the step in P it stops "
+                                              "at, relative to max(1, |P|)")
+    null_direction_sweeps: int = _setting(4, "inverse-iteration sweeps for the closed-loop operator's eigenvector "
+                                             "nearest 0, the start of Newton's method on the fold")
+    null_vector_sweeps: int = _setting(3, "inverse-iteration sweeps for the left null vector that tests a fold")
     fold_bisection_rtol: float = _setting(1e-9, "relative width of the bracket where the fold is bisected")
     fold_shift: float = _setting(1e-8, "relative shift of the closed-loop operator that tests a fold for the "
                                        "stabilising one")
@@ -92,6 +115,8 @@ class NumericalSettings:
     curvature_rtol: float = _setting(1e-14, "L-BFGS keeps a pair only with this much curvature (relative)")
     norm_decrease_rtol: float = _setting(1e-12, "min-norm walk: a gain counts as smaller only by this much (relative)")
     ray_steps: int = _setting(60, "min-norm walk: steps on a ray")
+    ray_start_scales: int = _setting(12, "min-norm walk: a start gain is scaled by 1, 2, ... 2^(this - 1) until its "
+                                         "ray reaches the target rho")
     ray_rtol: float = _setting(1e-10, "min-norm walk: relative tolerance on a ray")
     min_turn: float = _setting(1e-6, "min-norm walk: smallest turn towards -grad rho*")
     # -- sizes -----------------------------------------------------------------------------------

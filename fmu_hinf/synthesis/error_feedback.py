@@ -224,7 +224,7 @@ def _riccati_min_norm(oracle: _FoldOracle, target: float, starts: list[np.ndarra
     feasible gain read off K2, each step turns the ray towards −∇ρ* and finds where ρ* meets the target on
     it; the turn is halved until the norm falls, and the walk ends when no turn lowers it.
     """
-    K3 = next((reached for start in starts for scale in 2.0 ** np.arange(12)
+    K3 = next((reached for start in starts for scale in 2.0 ** np.arange(NUMERICS.ray_start_scales)
                if (reached := _ray_to_target(oracle, start, target, scale)) is not None), None)
     if K3 is None:
         raise InputError("rho", f"no error-feedback gain found that attains ρ = {target:.6g}")

@@ -97,7 +97,7 @@ def _absolute_margin(inequality: DissipationInequality, margin: float) -> float:
 
 
 def stochastic_lq_solution(inequality: DissipationInequality, *, margin: float = DEFAULT_MARGIN,
-                           tol: float = NUMERICS.lyapunov_rtol, max_iterations: int = 500) -> np.ndarray:
+                           tol: float = NUMERICS.lyapunov_rtol, max_iterations: int = NUMERICS.lq_iterations) -> np.ndarray:
     """The disturbance-free (ρ = ∞) solution: a mean-square stabilising starting point.
 
     Solves ``A'P + PA + A1'PA1 + Q + εI − PBR⁻¹B'P = 0`` by the monotone
@@ -246,7 +246,7 @@ def _first_feasible(inequality: DissipationInequality, rho_start: float,
                     margin: float) -> tuple[float, RiccatiSolution]:
     """The first of ρ_start, 2ρ_start, 4ρ_start, … with a stabilising solution, and the solution there."""
     high = float(rho_start)
-    for _ in range(60):
+    for _ in range(NUMERICS.feasible_doublings):
         try:
             return high, solve_riccati(inequality, high, margin=margin)
         except RiccatiFailure:
@@ -464,7 +464,8 @@ def _fold_parts(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma: 
     return M, L, A_closed, A1_closed, F, np.linalg.solve(M, (phi @ h.B1 + A1_closed.T @ phi @ h.B2).T)
 
 
-def _null_direction(h: DissipationInequality, P: np.ndarray, gamma: float, sweeps: int = 4) -> np.ndarray:
+def _null_direction(h: DissipationInequality, P: np.ndarray, gamma: float,
+                    sweeps: int = NUMERICS.null_direction_sweeps) -> np.ndarray:
     """The eigenvector of the closed-loop operator nearest 0, by inverse iteration from I.
 
     Near the fold the rightmost eigenvalue is O(sqrt(ρ − ρ*)) and the others are O(1), so a few sweeps
@@ -507,8 +508,8 @@ def _fold_newton(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma:
                 gamma += change[count]
                 x_phi = x_phi + change[count + 1:]
                 phi = unpack(x_phi, size)
-                if (abs(change[count]) <= 1e-14 * abs(gamma)
-                        and np.abs(change[:count]).max() <= 1e-12 * max(1.0, np.abs(P).max())):
+                if (abs(change[count]) <= NUMERICS.fold_newton_gamma_rtol * abs(gamma)
+                        and np.abs(change[:count]).max() <= NUMERICS.fold_newton_rtol * max(1.0, np.abs(P).max())):
                     break
             else:
                 return None
@@ -536,7 +537,7 @@ def _accept_fold(h: DissipationInequality, epsilon: float, P: np.ndarray, gamma:
     except (np.linalg.LinAlgError, ValueError):
         return None
     y = weights * pack(np.eye(size))   # the left null vector, by inverse iteration on the same factors
-    for _ in range(3):
+    for _ in range(NUMERICS.null_vector_sweeps):
         y = scipy.linalg.lu_solve(factors, y, trans=1)
         y /= np.abs(y).max()
     S = unpack(y / weights, size)
@@ -701,7 +702,7 @@ def _accept_fold_operator(h: DissipationInequality, epsilon: float, P: np.ndarra
         np.linalg.cholesky(-(image + image.T) / 2)
         adjoint = LyapunovOperator(shifted.T, A1_closed.T)  # X with (J − δ)*(X) = −Q
         S = np.eye(size)
-        for _ in range(3):
+        for _ in range(NUMERICS.null_vector_sweeps):
             S = adjoint.approximate(-S, **budget)
             S /= np.abs(S).max()
     except (np.linalg.LinAlgError, LyapunovFailure):

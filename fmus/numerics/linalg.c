@@ -1,5 +1,6 @@
 /* Small dense linear algebra for the native FMUs (see linalg.h). Plain C99 and libm. */
 #include "linalg.h"
+#include "settings.h"
 
 #include <float.h>
 #include <math.h>
@@ -988,7 +989,7 @@ static int square_root(int n, double *Y) {
     int iteration, i, status = LA_NO_MEMORY;
     if (!Z || !Yi || !Zi) goto done;
     la_identity(n, Z);
-    for (iteration = 0; iteration < 100; iteration++) {
+    for (iteration = 0; iteration < SQUARE_ROOT_ITERATIONS; iteration++) {
         double change = 0.0, scale = 0.0;
         if ((status = la_inverse(n, Y, Yi)) != LA_OK || (status = la_inverse(n, Z, Zi)) != LA_OK) goto done;
         for (i = 0; i < n * n; i++) {
@@ -1019,7 +1020,7 @@ int la_logm(int n, const double *A, double *L) {
     if (!wr || !wi || !X || !T || !denominator || !power || !T2 || !work) goto done;
     if ((status = la_eigenvalues(n, A, wr, wi)) != LA_OK) goto done;
     for (i = 0; i < n; i++)
-        if (wr[i] <= 0.0 && fabs(wi[i]) <= 1e-10 * (1.0 + hypot(wr[i], wi[i]))) {
+        if (wr[i] <= 0.0 && fabs(wi[i]) <= NEGATIVE_AXIS_RTOL * (1.0 + hypot(wr[i], wi[i]))) {
             status = LA_DOMAIN;
             goto done;
         }
@@ -1029,7 +1030,7 @@ int la_logm(int n, const double *A, double *L) {
         for (i = 0; i < n * n; i++) work[i] = X[i] - (i % (n + 1) == 0 ? 1.0 : 0.0);
         distance = la_norm_1(n, n, work);
         if (distance <= 0.25) break;
-        if (roots == 60 || (status = square_root(n, X)) != LA_OK) {
+        if (roots == LOGM_SQUARE_ROOTS || (status = square_root(n, X)) != LA_OK) {
             if (status == LA_OK) status = LA_NOT_CONVERGED;
             goto done;
         }
@@ -1046,7 +1047,7 @@ int la_logm(int n, const double *A, double *L) {
     la_mul(n, n, n, T, T, T2);
     la_copy(n * n, T, power);
     for (i = 0; i < n * n; i++) L[i] = 0.0;
-    for (k = 1; k < 200; k += 2) {
+    for (k = 1; k < 2 * LOGM_SERIES_TERMS; k += 2) {
         double largest = 0.0;
         for (i = 0; i < n * n; i++) {
             L[i] += power[i] / k;

@@ -430,7 +430,7 @@ static int kleinman(const Inequality *h, const double *Q, double shift, double *
     size_t size = (size_t)m * m;
     double *Ac = matrix(size, 1), *Qc = matrix(size, 1), *work = matrix(size, 1), *previous = matrix(size, 1);
     if (!Ac || !Qc || !work || !previous) goto done;
-    for (iteration = 0; iteration < 200; iteration++) {
+    for (iteration = 0; iteration < LQ_ITERATIONS; iteration++) {
         double change = 0.0;
         la_mul(m, nu, m, h->B, K, Ac);
         for (i = 0; i < m * m; i++) Ac[i] += h->A[i] - (i % (m + 1) == 0 ? shift : 0.0);
@@ -440,7 +440,7 @@ static int kleinman(const Inequality *h, const double *Q, double shift, double *
         if ((status = gl_solve(m, Ac, h->A1, Qc, P, -1)) != LA_OK) goto done;
         if ((status = ric_control_gain(h, P, K)) != LA_OK) goto done;
         for (i = 0; i < m * m; i++) change = fmax(change, fabs(P[i] - previous[i]));
-        if (iteration > 0 && change <= 1e-13 * fmax(1.0, la_norm_max(m * m, P))) {
+        if (iteration > 0 && change <= LYAPUNOV_RTOL * fmax(1.0, la_norm_max(m * m, P))) {
             status = LA_OK;
             goto done;
         }
@@ -474,20 +474,20 @@ int ric_lq_start(const Inequality *h, double margin, double *P) {
     if (!Q || !K) goto done;
     la_copy(m * m, h->Q, Q);
     for (i = 0; i < m; i++) AT(Q, m, i, i) += absolute_margin(h, margin);
-    for (tries = 0; tries < 200 && !shifted_stable(h, K, shift); tries++) shift *= 2;
-    if (tries == 200) {
+    for (tries = 0; tries < LQ_DISCOUNT_DOUBLINGS && !shifted_stable(h, K, shift); tries++) shift *= 2;
+    if (tries == LQ_DISCOUNT_DOUBLINGS) {
         status = RIC_FAILED;
         goto done;
     }
     memset(P, 0, sizeof(double) * (size_t)m * m);
-    for (tries = 0; tries < 400; tries++) {
+    for (tries = 0; tries < LQ_HOMOTOPY_STEPS; tries++) {
         double next;
         if ((status = kleinman(h, Q, shift, K, P)) != LA_OK) goto done;
         if (shift == 0.0) break;
-        next = shift < 1e-3 ? 0.0 : shift / 4;
+        next = shift < LQ_DISCOUNT_FLOOR ? 0.0 : shift / 4;
         while (!shifted_stable(h, K, next)) {
             next = (next + shift) / 2;
-            if (shift - next <= 1e-12 * shift) {
+            if (shift - next <= LQ_DISCOUNT_RTOL * shift) {
                 status = RIC_FAILED; /* not stabilisable: the discount cannot be lowered */
                 goto done;
             }
@@ -554,7 +554,7 @@ static int newton(const Inequality *h, double rho, double *P, double margin, dou
         for (i = 0; i < m * m; i++) work[i] = terms[i] + terms[size + i] + terms[2 * size + i] + terms[3 * size + i]
                                             + terms[4 * size + i] + (i % (m + 1) == 0 ? epsilon : 0.0);
         new_residual = la_norm_max(m * m, work) / scale;
-        if (!isfinite(new_residual) || scale > 1e12) {
+        if (!isfinite(new_residual) || scale > NEWTON_DIVERGENCE) {
             status = FAILED("Newton iterates diverge at ρ = %.6g", rho);
             goto done;
         }
@@ -629,10 +629,11 @@ static double lower_bound(const Inequality *h, const double *P) {
     return sqrt(largest);
 }
 
-/* The first of rho, 2 rho, 4 rho, ... (into rho) with a stabilising solution P; 0 when none up to 2^60 rho. */
+/* The first of rho, 2 rho, 4 rho, ... (into rho) with a stabilising solution P; 0 when none up to
+   2^FEASIBLE_DOUBLINGS rho. */
 static int first_feasible(const Inequality *h, double margin, double *rho, double *P, RiccatiResult *result) {
     int tries;
-    for (tries = 0; tries < 60; tries++, *rho *= 2)
+    for (tries = 0; tries < FEASIBLE_DOUBLINGS; tries++, *rho *= 2)
         if (ric_solve(h, *rho, NULL, margin, NEWTON_RTOL, NEWTON_STEPS, P, result) == RIC_OK) return 1;
     return 0;
 }
@@ -649,7 +650,7 @@ int ric_min_rho(const Inequality *h, double rho_start, double rtol, double margi
     }
     low = lower_bound(h, P);
     if (low_guess > 0.0 && low < low_guess && low_guess < high) {
-        if (ric_solve(h, low_guess, P, margin, 1e-11, BISECTION_STEPS, trial, &attempt) == RIC_OK) {
+        if (ric_solve(h, low_guess, P, margin, NEWTON_RTOL, BISECTION_STEPS, trial, &attempt) == RIC_OK) {
             la_copy(m * m, trial, P);
             *result = attempt;
             high = low_guess;
@@ -657,9 +658,9 @@ int ric_min_rho(const Inequality *h, double rho_start, double rtol, double margi
             low = low_guess;
         }
     }
-    while (high - low > rtol * high && high > 1e-12 * rho_start) {
+    while (high - low > rtol * high && high > MIN_RHO_FLOOR * rho_start) {
         double middle = (low + high) / 2;
-        if (ric_solve(h, middle, P, margin, 1e-11, BISECTION_STEPS, trial, &attempt) == RIC_OK) {
+        if (ric_solve(h, middle, P, margin, NEWTON_RTOL, BISECTION_STEPS, trial, &attempt) == RIC_OK) {
             la_copy(m * m, trial, P);
             *result = attempt;
             high = middle;
@@ -789,7 +790,7 @@ static int null_direction(const Inequality *h, const double *P, double gamma, Fo
     if (la_lu_factor(p, w->J, w->piv) != LA_OK) return LA_SINGULAR;
     la_identity(m, w->X);
     pack(m, w->X, w->x);
-    for (sweep = 0; sweep < 4; sweep++) {
+    for (sweep = 0; sweep < NULL_DIRECTION_SWEEPS; sweep++) {
         double largest;
         la_lu_solve(p, w->J, w->piv, w->x, 1);
         largest = la_norm_max(p, w->x);
@@ -822,7 +823,7 @@ static int accept_fold(const Inequality *h, const double *P, double gamma, FoldW
     if (la_cholesky(m, w->X) != LA_OK) return 0;
     la_identity(m, w->X); /* y = weights * pack(I): the packed form of the Frobenius pairing with I */
     pack(m, w->X, w->x);
-    for (sweep = 0; sweep < 3; sweep++) {
+    for (sweep = 0; sweep < NULL_VECTOR_SWEEPS; sweep++) {
         double largest;
         la_lu_solve_transposed(p, w->J, w->piv, w->x);
         largest = la_norm_max(p, w->x);
@@ -902,7 +903,7 @@ static int fold_newton(const Inequality *h, double epsilon, double *P, double *g
         *gamma += w->rhs[p];
         for (i = 0; i < p; i++) x_phi[i] += w->rhs[p + 1 + i];
         unpack(m, x_phi, phi);
-        converged = fabs(w->rhs[p]) <= 1e-14 * fabs(*gamma) && largest_change <= 1e-12 * largest_P;
+        converged = fabs(w->rhs[p]) <= FOLD_NEWTON_GAMMA_RTOL * fabs(*gamma) && largest_change <= FOLD_NEWTON_RTOL * largest_P;
     }
     if (converged && accept_fold(h, P, *gamma, w, S)) result = step - 1;
 done:
@@ -1108,7 +1109,7 @@ static int accept_fold_operator(const Inequality *h, const double *P, double gam
     la_transpose(m, m, w->A1c, w->Y);
     if (lyapunov_factor(m, w->X, w->Y, 1, &op) != LA_OK) goto done;
     la_identity(m, S);
-    for (sweep = 0; sweep < 3; sweep++) {
+    for (sweep = 0; sweep < NULL_VECTOR_SWEEPS; sweep++) {
         double largest;
         for (i = 0; i < m * m; i++) w->R[i] = -S[i];
         if (approximate(&op, w->R, S, w->scratch) != LA_OK) goto done;

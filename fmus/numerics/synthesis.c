@@ -534,7 +534,7 @@ static int minimise_norm(Oracle *o, const double *K2, double target, double *K3,
                 double kx = AT(K2, 2 * n, i, j), kr = AT(K2, 2 * n, i, n + j);
                 AT(start, n, i, j) = candidate == 0 ? kx : candidate == 1 ? -kr : (kx - kr) / 2;
             }
-        for (scale = 0; scale < 12 && !found; scale++)
+        for (scale = 0; scale < RAY_START_SCALES && !found; scale++)
             if (ray_to_target(o, start, target, ldexp(1.0, scale), K3)) found = 1;
     }
     if (!found) {
