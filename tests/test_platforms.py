@@ -40,7 +40,8 @@ EMULATED = {"x86_64-windows": {2: "win64", 3: "x86_64-windows"},
             "aarch64-linux": {2: "aarch64-linux", 3: "aarch64-linux"}}
 """The targets run here under an emulator, and their binaries folder per FMI version."""
 SAME_BITS = {
-    # aarch64 glibc's libm gives x86_64's results, and -ffp-contract=off keeps the arithmetic the same
+    # aarch64 glibc's libm gives x86_64's results for what the FMUs call (exp, log, sin: not hypot, which uses fused
+    # multiply-adds there, so the numerics have their own), and -ffp-contract=off keeps the arithmetic the same
     "aarch64-linux": {"x", "xr", "u", "v1", "v2", "v3", "dW", "stage"},
     # the DLLs' sin (zig's MinGW math, compiled in) differs from glibc's in the last bits: the sine disturbances v1
     # and v3 of Examples 1 and 3, and what they drive (the plant, the control, the reference after tN), agree to

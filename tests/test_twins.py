@@ -13,6 +13,7 @@ The native controller designs what the Python one designs only while the two imp
 
 import ctypes
 import importlib
+import math
 import re
 from pathlib import Path
 
@@ -33,7 +34,7 @@ TWINS = {
     "la_mul_symmetric": "numpy.matmul", "la_mul_tn_symmetric": "numpy.matmul",
     "la_congruence": "numpy.matmul", "la_copy": "numpy.copy", "la_identity": "numpy.eye",
     "la_symmetrize": "numpy.transpose", "la_norm_max": "numpy.max", "la_norm_1": "numpy.linalg.norm",
-    "la_norm_fro": "numpy.linalg.norm", "la_all_finite": "numpy.isfinite",
+    "la_norm_fro": "numpy.linalg.norm", "la_all_finite": "numpy.isfinite", "la_hypot": "math.hypot",
     "la_lu_factor": "scipy.linalg.lu_factor", "la_lu_solve": "scipy.linalg.lu_solve",
     "la_lu_solve_transposed": "scipy.linalg.lu_solve", "la_solve": "numpy.linalg.solve",
     "la_inverse": "numpy.linalg.inv", "la_cholesky": "numpy.linalg.cholesky", "la_sym_eig": "numpy.linalg.eigh",
@@ -264,6 +265,22 @@ def _congruence(numerics):
     assert np.allclose(out, A.T @ X @ A, rtol=1e-13, atol=1e-13)
 
 
+def _hypot(numerics):
+    # within 3 ulps of the correctly rounded math.hypot (the quotient, the square root and the product each round),
+    # with no overflow or underflow on the way, and C99's special values
+    hypot = numerics.lib.la_hypot
+    hypot.restype, hypot.argtypes = ctypes.c_double, [ctypes.c_double, ctypes.c_double]
+    rng = np.random.default_rng(11)
+    pairs = rng.standard_normal((20000, 2)) * 10.0 ** rng.integers(-300, 300, (20000, 2))
+    pairs = np.vstack([pairs, [[3.0, 4.0], [0.0, -0.0], [-5e-324, 5e-324], [1e308, 1e308], [1.0, 1e-200]]])
+    for a, b in pairs:
+        want = math.hypot(a, b)
+        assert abs(hypot(a, b) - want) <= 3 * math.ulp(want), (a, b)
+    assert hypot(3.0, 4.0) == 5.0 and math.isinf(hypot(1.7e308, 1.7e308))
+    assert hypot(math.inf, math.nan) == math.inf and hypot(math.nan, -math.inf) == math.inf
+    assert math.isnan(hypot(math.nan, 1.0)) and math.isnan(hypot(1.0, math.nan))
+
+
 def _elementwise(numerics):
     rng = np.random.default_rng(9)
     A = rng.standard_normal((4, 6))
@@ -460,7 +477,7 @@ DIRECT = {
     "la_mul": _products, "la_mul_tn": _products, "la_mul_nt": _products, "la_mul_symmetric": _products,
     "la_mul_tn_symmetric": _products, "la_congruence": _congruence,
     "la_copy": _elementwise, "la_identity": _elementwise, "la_transpose": _elementwise, "la_symmetrize": _elementwise,
-    "la_norm_max": _elementwise,
+    "la_norm_max": _elementwise, "la_hypot": _hypot,
     "la_norm_1": _elementwise, "la_norm_fro": _elementwise, "la_all_finite": _elementwise,
     "la_lu_factor": _lu, "la_lu_solve": _lu, "la_lu_solve_transposed": _lu, "la_inverse": _lu,
     "ric_terms": _inequality_parts, "ric_M": _inequality_parts, "ric_control_gain": _inequality_parts,

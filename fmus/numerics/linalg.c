@@ -104,6 +104,16 @@ void la_symmetrize(int n, double *A) {
         }
 }
 
+double la_hypot(double a, double b) {
+    double large = fabs(a), small = fabs(b), ratio;
+    if (isinf(large) || isinf(small)) return INFINITY; /* even beside a NaN, as C99's hypot */
+    if (isnan(large) || isnan(small)) return large + small;
+    if (large < small) ratio = large, large = small, small = ratio;
+    if (large == 0.0) return 0.0;
+    ratio = small / large;
+    return large * sqrt(1.0 + ratio * ratio);
+}
+
 double la_norm_max(int count, const double *A) {
     double value = 0.0;
     int i;
@@ -342,7 +352,7 @@ static int tridiagonal_ql(int n, double *W, double *d, double *e, int vectors) {
                 if (++iterations > 30) return LA_NOT_CONVERGED;
                 g = d[l];
                 p = (d[l + 1] - g) / (2.0 * e[l]);
-                r = hypot(p, 1.0);
+                r = la_hypot(p, 1.0);
                 if (p < 0) r = -r;
                 d[l] = e[l] / (p + r);
                 d[l + 1] = e[l] * (p + r);
@@ -356,7 +366,7 @@ static int tridiagonal_ql(int n, double *W, double *d, double *e, int vectors) {
                     c3 = c2, c2 = c, s2 = s;
                     g = c * e[i];
                     h = c * p;
-                    r = hypot(p, e[i]);
+                    r = la_hypot(p, e[i]);
                     e[i + 1] = s * r;
                     s = e[i] / r;
                     c = p / r;
@@ -417,7 +427,7 @@ static void reflector(int count, double *alpha, double *x, double *tau) {
     if (scale == 0.0) return;
     for (i = 0; i < count - 1; i++) norm += (x[i] / scale) * (x[i] / scale);
     norm = scale * sqrt(norm);
-    beta = -copysign(hypot(*alpha, norm), *alpha);
+    beta = -copysign(la_hypot(*alpha, norm), *alpha);
     *tau = (beta - *alpha) / beta;
     for (i = 0; i < count - 1; i++) x[i] /= *alpha - beta;
     *alpha = beta;
@@ -485,12 +495,12 @@ static void standard_2x2(double *a, double *b, double *c, double *d, double *rt1
             z = p + copysign(sqrt(scale) * sqrt(z), p);
             *a = *d + z;
             *d -= (bcmax / z) * bcmis;
-            tau = hypot(*c, z);
+            tau = la_hypot(*c, z);
             *cs = z / tau, *sn = *c / tau;
             *b -= *c, *c = 0.0;
         } else { /* complex or nearly equal real eigenvalues: equal diagonal entries */
             sigma = *b + *c;
-            tau = hypot(sigma, temp);
+            tau = la_hypot(sigma, temp);
             *cs = sqrt(0.5 * (1.0 + fabs(sigma) / tau));
             *sn = -(p / (tau * *cs)) * copysign(1.0, sigma);
             aa = *a * *cs + *b * *sn, bb = -*a * *sn + *b * *cs;
@@ -1020,7 +1030,7 @@ int la_logm(int n, const double *A, double *L) {
     if (!wr || !wi || !X || !T || !denominator || !power || !T2 || !work) goto done;
     if ((status = la_eigenvalues(n, A, wr, wi)) != LA_OK) goto done;
     for (i = 0; i < n; i++)
-        if (wr[i] <= 0.0 && fabs(wi[i]) <= NEGATIVE_AXIS_RTOL * (1.0 + hypot(wr[i], wi[i]))) {
+        if (wr[i] <= 0.0 && fabs(wi[i]) <= NEGATIVE_AXIS_RTOL * (1.0 + la_hypot(wr[i], wi[i]))) {
             status = LA_DOMAIN;
             goto done;
         }

@@ -29,6 +29,9 @@ void la_copy(int count, const double *source, double *target);
 void la_transpose(int m, int n, const double *A, double *At);
 void la_identity(int n, double *I);
 void la_symmetrize(int n, double *A);
+/* sqrt(a^2 + b^2) without overflow, from IEEE operations alone: the C library's hypot differs between platforms
+   in the last bit (glibc's uses fused multiply-adds where the processor has them, as on ARM64) */
+double la_hypot(double a, double b);
 double la_norm_max(int count, const double *A);
 double la_norm_1(int m, int n, const double *A);
 double la_norm_fro(int count, const double *A);

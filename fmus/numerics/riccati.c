@@ -188,7 +188,7 @@ static int gmres(int count, void (*apply)(void *, const double *, double *), voi
                 AT(H, restart, k + 1, j) = -sn[k] * a + cs[k] * c;
             }
             {
-                double a = AT(H, restart, j, j), r = hypot(a, norm);
+                double a = AT(H, restart, j, j), r = la_hypot(a, norm);
                 cs[j] = r > 0.0 ? a / r : 1.0, sn[j] = r > 0.0 ? norm / r : 0.0;
                 AT(H, restart, j, j) = r, AT(H, restart, j + 1, j) = 0.0;
                 g[j + 1] = -sn[j] * g[j], g[j] = cs[j] * g[j];

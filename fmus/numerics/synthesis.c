@@ -210,7 +210,7 @@ static int estimate(const DesignProblem *p, int samples, const double *times, co
             for (j = 0; j < n; j++) AT(Ar, n, i, j) = AT(X, n, j, i);
         if (la_eigenvalues(n, Ar, wr, wi) != LA_OK) goto numerical;
         for (i = 0; i < n; i++)
-            if (wr[i] <= 0.0 && fabs(wi[i]) <= NEGATIVE_AXIS_RTOL * fmax(1.0, hypot(wr[i], wi[i]))) {
+            if (wr[i] <= 0.0 && fabs(wi[i]) <= NEGATIVE_AXIS_RTOL * fmax(1.0, la_hypot(wr[i], wi[i]))) {
                 fail(message, size, "observation.Xr: the estimated transition matrix Φ̂ has eigenvalue(s) %.6g on "
                      "the closed negative real axis, so it has no real principal logarithm; use the difference "
                      "estimator or sample faster", wr[i]);
