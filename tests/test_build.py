@@ -1,6 +1,7 @@
 """The build: an FMU carries exactly the import closure of its slave, and only that decides whether it is current."""
 
 import json
+import re
 import shutil
 import stat
 import subprocess
@@ -164,3 +165,31 @@ def test_a_cached_fmu_without_its_binary_or_runtime_or_never_checked_is_stale(sc
         manifest.pop("checked") if checked is None else manifest.update(checked=checked)
         manifest_path.write_text(json.dumps(manifest))
         assert build.current_fmus(scenario, tmp_path) is None
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_validate_finds_what_fmpys_validate_fmu_finds(built_native, tmp_path, fmi):
+    # the build's validation parses one name of each shape; on the FMUs as built and on ones with bad names, a
+    # backslash path and a broken model structure it reports exactly what validate_fmu reports
+    from fmpy.validation import validate_fmu
+    source = built_native["example3", fmi]["controller"]
+    with zipfile.ZipFile(source) as archive:
+        entries = {entry.filename: archive.read(entry) for entry in archive.infolist()}
+    text = entries["modelDescription.xml"].decode()
+    names = re.findall(r'name="((?:K2|Ar_hat)[^"]*)"', text)
+    damaged = {
+        "as built": text,
+        "bad names": text.replace(f'name="{names[0]}"', 'name="1K2[1,1]"').replace(f'name="{names[-1]}"',
+                                                                                 'name="Ar_hat[2,]"'),
+        "broken structure": re.sub(r'(<(?:Unknown index|Output valueReference)=")\d+"', r'\g<1>99999"', text, count=1),
+        "backslash path": text,  # alone: validate_fmu drops the archive's problems when the XML has some too
+    }
+    for label, description in damaged.items():
+        path = tmp_path / f"{label}.fmu"
+        with zipfile.ZipFile(path, "w") as archive:
+            for name, data in entries.items():
+                archive.writestr(name, description if name == "modelDescription.xml" else data)
+            if label == "backslash path":
+                archive.writestr("resources\\stray.txt", "")
+        assert build.validate(path) == validate_fmu(str(path)), label
+        assert bool(build.validate(path)) == (label != "as built"), label

@@ -275,6 +275,26 @@ def test_the_logm_estimator_runs_in_the_native_controller(built_native, scenario
     assert relative(summary["K2"], design.K2) <= 1e-10
 
 
+def test_a_60_state_plant_builds_natively_and_its_controller_designs_at_tn_as_python_does(tmp_path):
+    # the FMUs' storage comes from the scenario: a plant of realistic size (augmented system 120) builds, its loop
+    # runs, and the controller's design at tN is the Python design with passing certificates
+    from fmu_hinf.fmu.platforms import host_platform
+    from fmu_hinf.synthesis.pipeline import design_from_samples
+    from large_plants import large_plant_scenario
+    scenario, _ = large_plant_scenario(60)
+    fmus = build_fmus(scenario, tmp_path, native=True, platforms=[host_platform(2)])
+    trajectory, summary = run_master(scenario, fmus, "gauss-seidel")
+    design = design_from_samples(scenario.plant, scenario.B3, scenario.Q, scenario.R, scenario.rho, scenario.times,
+                                 scenario.Xr, scenario.design, with_rho_min=False)
+    assert relative(summary["Ar_hat"], design.estimate.Ar_hat) <= 1e-9
+    assert relative(summary["K2"], design.K2) <= 1e-9
+    assert summary["rho_K3"] == pytest.approx(design.stage3.rho_K3, rel=1e-6)
+    assert summary["cert2_max_eig"] <= 0 and summary["cert3_max_eig"] <= 0
+    assert summary["cert2_min_eig_M"] > 0 and summary["cert3_min_eig_M"] > 0
+    assert trajectory.x.shape[-1] == 60 and np.all(np.isfinite(trajectory.x))
+    assert set(np.unique(trajectory.stage)) == {1, 2, 3}
+
+
 def test_a_plant_beyond_the_size_limit_is_refused_before_anything_is_compiled(scenarios, tmp_path):
     n = NUMERICS.native_state_limit + 1
     data = scenario_to_dict(scenarios["example1"])

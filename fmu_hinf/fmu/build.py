@@ -181,9 +181,36 @@ def _install_shim(fmu: Path, identifier: str, work: Path, link_python: bool) -> 
 
 
 def validate(fmu: Path) -> list[str]:
-    """Problems ``fmpy.validation.validate_fmu`` finds (an empty list when there are none)."""
-    from fmpy.validation import validate_fmu
-    return list(validate_fmu(str(fmu)))
+    """Problems ``fmpy.validation.validate_fmu`` finds (an empty list when there are none).
+
+    The same checks as ``validate_fmu`` — the archive's paths, the XML schema, the model structure, the start
+    values, causality and variability, the units, and every variable name against FMI's structured-name
+    grammar — except that the names are parsed one per shape: fmpy parses each with an Earley parser, about 2 ms
+    a name, which is minutes for the controller of a 60-state plant (its P2 and P3 alone are 28 800 scalars). The
+    grammar treats every run of digits alike, so names that differ only in their numbers (``P2[3,14]``,
+    ``P2[40,2]``) are valid or invalid together, and one of each shape is parsed.
+    """
+    from types import SimpleNamespace
+
+    from fmpy import read_model_description
+    from fmpy.model_description import ValidationError
+    from fmpy.validation import _validate_variable_names
+    try:
+        with zipfile.ZipFile(fmu) as archive:
+            problems = [f'The file path "{entry.orig_filename}" contains a backslash.' for entry in archive.filelist
+                        if "\\" in entry.orig_filename]
+        description = read_model_description(str(fmu), validate=True, validate_variable_names=False,
+                                             validate_model_structure=True)
+    except ValidationError as error:
+        return list(error.problems)
+    except Exception as error:  # noqa: BLE001 - what validate_fmu reports, as validate_fmu reports it
+        return [str(error)]
+    shapes = {}
+    for variable in description.modelVariables:
+        shapes.setdefault(re.sub(r"[0-9]+", "0", variable.name), variable)
+    one_of_each = SimpleNamespace(variableNamingConvention=description.variableNamingConvention,
+                                  modelVariables=list(shapes.values()))
+    return problems + list(_validate_variable_names(one_of_each))
 
 
 def content_problems(fmu: Path, identifier: str, variant: str, platforms: tuple = ()) -> list[str]:
