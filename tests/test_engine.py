@@ -183,3 +183,21 @@ def test_control_delay_shifts_the_control_by_one_step(scenarios, designs):
     # the first stage-2 step of the delayed run still applies the stage-1 value (zero)
     assert np.all(delayed.u[0, k] == 0) and np.any(prompt.u[0, k] != 0)
     assert np.allclose(delayed.u[0, k + 1], gains.K2 @ np.r_[delayed.x[0, k], delayed.xr[0, k]], rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_a_kernel_compiled_in_this_process_gives_the_bits_of_the_one_loaded_from_the_cache(tmp_path):
+    # the first run on a fresh machine compiles the kernel, every later one (and every dask worker) loads it from
+    # numba's cache: the two must compute the same bits (with every fast-math flag they were 1e-15 apart)
+    import os
+    import subprocess
+    import sys
+    program = ("from fmu_hinf import load_scenario, run_monte_carlo\n"
+               "result = run_monte_carlo(load_scenario('example1'), 3000, chunk=1000)\n"
+               "print([float(v).hex() for v in [*result.mean.ravel(), *result.path_covariance.ravel()]])\n")
+    environment = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"), OPENBLAS_NUM_THREADS="1")
+    runs = [subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, env=environment,
+                           cwd=tmp_path, timeout=600) for _ in range(2)]
+    assert [run.returncode for run in runs] == [0, 0], [run.stderr[-500:] for run in runs]
+    compiled, loaded = (run.stdout for run in runs)
+    assert compiled == loaded

@@ -40,6 +40,13 @@ try:
 except ImportError:  # pragma: no cover - numba is an optional speed-up
     numba = None
 
+FASTMATH = {"reassoc", "contract"}
+"""The kernels' fast-math flags: reassociation, which lets the sums over paths vectorise, and fused
+multiply-adds. Not the others (no-NaN, no-inf, no signed zeros, reciprocals, approximate functions): with all of
+them (``fastmath=True``) the machine code numba compiled in a process and the code it wrote to its cache computed
+results 1e-15 apart, so the first run on a fresh machine differed from every later one and from dask workers that
+loaded the cache; with these two they are the same bits, at the same speed."""
+
 BLOCK = 128
 """Paths advanced together in one thread (fits the state in L1)."""
 
@@ -191,8 +198,7 @@ def _get_kernel():
     global _compiled, _store_state
     if _compiled is None:
         _store_state = numba.njit(cache=True)(_store_state)
-        # fastmath lets the sums over paths vectorise (reassociation only: results agree to ~1e-15)
-        _compiled = numba.njit(parallel=True, cache=True, fastmath=True)(_kernel)
+        _compiled = numba.njit(parallel=True, cache=True, fastmath=FASTMATH)(_kernel)
     return _compiled
 
 
@@ -447,7 +453,7 @@ def _unrolled_kernel(n: int, nu: int, structure: Structure | None = None):
                   + _unrolled_source(n, nu, structure))
         # numba's cache does not see the streams' source, which the kernel inlines: the name does
         streams = Path(compiled_streams.__file__).read_bytes()
-        digest = hashlib.sha256(source.encode() + streams).hexdigest()[:16]
+        digest = hashlib.sha256(source.encode() + streams + repr(sorted(FASTMATH)).encode()).hexdigest()[:16]
         folder = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fmu-hinf" / "kernels"
         try:
             folder.mkdir(parents=True, exist_ok=True)
@@ -464,7 +470,7 @@ def _unrolled_kernel(n: int, nu: int, structure: Structure | None = None):
         sys.modules[spec.name] = module  # numba's cache finds the module's globals again by its name
         module.BLOCK = BLOCK
         spec.loader.exec_module(module)
-        _unrolled[key] = numba.njit(parallel=True, cache=True, fastmath=True)(module.kernel)
+        _unrolled[key] = numba.njit(parallel=True, cache=True, fastmath=FASTMATH)(module.kernel)
     return _unrolled[key]
 
 
