@@ -51,8 +51,9 @@ def numbers_written_by_hand(tree: Path, table=NUMERICS) -> list[str]:
             values.setdefault(float(value), []).append(name)
     found = []
     for path in sorted(tree.rglob("*.[ch]")):
-        original = path.read_text().splitlines()
-        for number, line in enumerate(_code(path.read_text()).splitlines(), 1):
+        text = path.read_text()
+        original = text.splitlines()
+        for number, line in enumerate(_code(text).splitlines(), 1):
             if any(path.name == file and code in original[number - 1] for file, code, _ in NOT_SETTINGS):
                 continue
             bare = re.sub(r"(<<|>>)=?\s*\(?\d+", r"\1", re.sub(r"\[[^\]]*\]", "[]", line))
@@ -91,21 +92,16 @@ def test_changing_a_setting_in_the_table_changes_the_generated_header():
         (["TIME_TOLERANCE", "1e-09"], ["TIME_TOLERANCE", "2e-09"]), (["NEWTON_STEPS", "60"], ["NEWTON_STEPS", "61"])]
 
 
+@pytest.fixture(scope="module")
+def carried_header(tmp_path_factory) -> str:
+    """settings.h as the sources of a native controller FMU carry it."""
+    folder = tmp_path_factory.mktemp("controller-sources")
+    native.write_sources("controller", load_scenario("example1"), 2, folder, "token")
+    return next(folder.rglob("settings.h")).read_text()
+
+
 @pytest.mark.parametrize("name, value", [(item.name, getattr(NUMERICS, item.name))
                                          for item in dataclasses.fields(NUMERICS)])
-def test_every_setting_is_in_the_header_a_native_fmu_carries(name, value, tmp_path_factory):
-    header = _carried_header(tmp_path_factory)
+def test_every_setting_is_in_the_header_a_native_fmu_carries(name, value, carried_header):
     assert re.search(rf"^#define {name.upper()} {re.escape(repr(value if isinstance(value, int) else float(value)))} ",
-                     header, flags=re.M)
-
-
-_CARRIED = {}
-
-
-def _carried_header(tmp_path_factory) -> str:
-    """settings.h as the sources of a native controller FMU carry it (written once per session)."""
-    if not _CARRIED:
-        folder = tmp_path_factory.mktemp("controller-sources")
-        native.write_sources("controller", load_scenario("example1"), 2, folder, "token")
-        _CARRIED["header"] = next(folder.rglob("settings.h")).read_text()
-    return _CARRIED["header"]
+                     carried_header, flags=re.M)
